@@ -1,0 +1,152 @@
+"""One boosting step on padded rule ensembles: add a rule by OGB, or replace the weakest one.
+
+``boost_step`` is shared by the supervised learner and the NSAC actor. For every action's
+ensemble it picks a slot (the first free one; once full, the used rule with the smallest
+``|w|``), removes what is there and refits, searches a new rule by OGB on the gradient of the
+loss at the reduced ensemble, inserts it and refits all weights fully correctively. While the
+ensemble still has free slots the result is kept; once full (rule replacement, Shalev-Shwartz et
+al. 2010) it is kept only if the regularised loss is below that of the previous ensemble refit
+on the same batch, which is returned otherwise. No value-dependent Python branching: the step is
+jittable and vmappable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from nsac_jax import ogb, refit
+from nsac_jax.propositions import Propositions
+from nsac_jax.rules import RuleEnsemble, rule_outputs
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """Static settings of the rule search and the refit.
+
+    search: "greedy" or "beam"; beam_width: conjunctions kept per depth (beam only);
+    eps: the objective's ``|g_perp . q| / (||q_perp|| + eps)``; reg: L2 penalty ``(reg/2)||w||^2``;
+    newton_steps: damped Newton steps per refit; replacement: swap rules once full.
+    """
+
+    search: str = "greedy"
+    beam_width: int = 4
+    eps: float = 1e-4
+    reg: float = 1.0
+    newton_steps: int = 3
+    replacement: bool = True
+
+
+@struct.dataclass
+class Batch:
+    """Data of one boosting step: x [n, d], targets (pytree, leading n), sample_weight [n]."""
+
+    x: jax.Array
+    targets: Any
+    sample_weight: jax.Array
+    props: Propositions
+
+
+def select_slots(ensemble: RuleEnsemble) -> tuple[jax.Array, jax.Array]:
+    """Per action the slot to fill: first free one, else the weakest used rule. -> ([A], full [A])."""
+    free = ~ensemble.rule_mask
+    full = ~jnp.any(free, axis=-1)
+    first_free = jnp.argmax(free, axis=-1)
+    weakest = jnp.argmin(jnp.where(ensemble.rule_mask, jnp.abs(ensemble.weights), jnp.inf), axis=-1)
+    return jnp.where(full, weakest, first_free).astype(jnp.int32), full
+
+
+def set_rule(
+    ensemble: RuleEnsemble, action: jax.Array, slot: jax.Array, conj: ogb.Conjunction, used: jax.Array
+) -> RuleEnsemble:
+    """Write ``conj`` (fields [C]) into slot ``(action, slot)`` with weight 0; ``used`` sets its mask."""
+    return ensemble.replace(
+        features=ensemble.features.at[action, slot].set(conj.features),
+        thresholds=ensemble.thresholds.at[action, slot].set(conj.thresholds.astype(ensemble.thresholds.dtype)),
+        signs=ensemble.signs.at[action, slot].set(conj.signs.astype(ensemble.signs.dtype)),
+        cond_mask=ensemble.cond_mask.at[action, slot].set(conj.cond_mask),
+        weights=ensemble.weights.at[action, slot].set(0.0),
+        rule_mask=ensemble.rule_mask.at[action, slot].set(used),
+    )
+
+
+def _refit(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig) -> RuleEnsemble:
+    outputs = rule_outputs(ensemble, batch.x).astype(batch.x.dtype)
+    weights = refit.newton_refit(
+        ensemble.weights.astype(batch.x.dtype), ensemble.rule_mask, outputs, sample_loss,
+        batch.targets, batch.sample_weight, cfg.reg, cfg.newton_steps,
+    )
+    return ensemble.replace(weights=weights.astype(ensemble.weights.dtype))
+
+
+def ensemble_loss(ensemble: RuleEnsemble, batch: Batch, sample_loss, reg: float) -> jax.Array:
+    """Regularised loss of an ensemble on a batch."""
+    outputs = rule_outputs(ensemble, batch.x).astype(batch.x.dtype)
+    return refit.total_loss(
+        ensemble.weights.astype(batch.x.dtype), ensemble.rule_mask, outputs, sample_loss,
+        batch.targets, batch.sample_weight, reg,
+    )
+
+
+def score_gradient(ensemble: RuleEnsemble, batch: Batch, sample_loss) -> jax.Array:
+    """Per-sample gradient of the loss w.r.t. each action's score: [n, A]."""
+    outputs = rule_outputs(ensemble, batch.x).astype(batch.x.dtype)
+    scores = jnp.einsum("nak,ak->na", outputs, jnp.where(ensemble.rule_mask, ensemble.weights, 0.0))
+    return jax.vmap(jax.grad(sample_loss))(scores, batch.targets) * batch.sample_weight[:, None]
+
+
+def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: SearchConfig) -> ogb.Conjunction:
+    """OGB search for every action at once. grad [n, A] -> Conjunction with [A, C] fields."""
+    outputs = rule_outputs(ensemble, batch.x).astype(batch.x.dtype)  # [n, A, K]
+
+    def per_action(outputs_a, mask_a, g_a):
+        basis = ogb.orthonormal_basis(outputs_a, mask_a, batch.sample_weight)
+        g_perp = ogb.project_off(basis, g_a * (batch.sample_weight > 0))
+        if cfg.search == "beam":
+            return ogb.beam_search(
+                batch.x, g_perp, basis, batch.sample_weight, batch.props,
+                ensemble.max_conditions, cfg.eps, cfg.beam_width,
+            )
+        return ogb.greedy_search(
+            batch.x, g_perp, basis, batch.sample_weight, batch.props, ensemble.max_conditions, cfg.eps
+        )
+
+    return jax.vmap(per_action, in_axes=(1, 0, 1))(outputs, ensemble.rule_mask, grad)
+
+
+@struct.dataclass
+class StepInfo:
+    """What a boosting step did: loss [], full [A], accepted [], rule scores [A]."""
+
+    loss: jax.Array
+    full: jax.Array
+    accepted: jax.Array
+    score: jax.Array
+
+
+def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig) -> tuple[RuleEnsemble, StepInfo]:
+    """Add (or, once full, replace) one rule per action and refit; see the module docstring."""
+    actions = jnp.arange(ensemble.num_actions)
+    slots, full = select_slots(ensemble)
+    previous = _refit(ensemble, batch, sample_loss, cfg)
+    unused = ogb.Conjunction(
+        ensemble.features[actions, slots], ensemble.thresholds[actions, slots],
+        ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
+        jnp.zeros(ensemble.num_actions),
+    )
+    reduced = _refit(set_rule(ensemble, actions, slots, unused, jnp.zeros_like(full)), batch, sample_loss, cfg)
+    conj = search_rules(reduced, batch, score_gradient(reduced, batch, sample_loss), cfg)
+    found = jnp.isfinite(conj.score)
+    grown = _refit(set_rule(reduced, actions, slots, conj, found), batch, sample_loss, cfg)
+    previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg)
+    grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg)
+    replacing = jnp.any(full)
+    allowed = cfg.replacement | ~replacing
+    accepted = allowed & ((~replacing) | (grown_loss < previous_loss))
+    result = jax.tree.map(lambda g, p: jnp.where(accepted, g, p), grown, previous)
+    info = StepInfo(jnp.where(accepted, grown_loss, previous_loss), full, accepted, conj.score)
+    return result, info

@@ -1,0 +1,234 @@
+"""Orthogonal Gradient Boosting rule search (Yang, Le Bodic, Kamp and Boley, AISTATS 2024).
+
+For a gradient ``g [n]`` and the current rules' outputs, the best new rule maximises
+``|g_perp . q| / (||q_perp|| + eps)``, ``_perp`` meaning projected off the span of the current
+rules' outputs (held as an orthonormal basis ``B [n, K]``). For binary ``q``,
+``||q_perp||^2 = |q| - ||B^T q||^2`` and ``g_perp . q = sum_{i in q} g_perp_i``, so every
+threshold of one (feature, direction) is scored by one sorted prefix sweep of cumulative sums.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from nsac_jax.propositions import Propositions
+
+# A candidate whose component orthogonal to the current rules has squared norm below this
+# (relative to its size) lies in their span: it adds nothing and is rejected.
+SPAN_TOLERANCE = 1e-6
+
+
+@struct.dataclass
+class Conjunction:
+    """One rule's conditions: features/thresholds/signs/cond_mask [C] and its score."""
+
+    features: jax.Array
+    thresholds: jax.Array
+    signs: jax.Array
+    cond_mask: jax.Array
+    score: jax.Array
+
+
+def orthonormal_basis(outputs: jax.Array, mask: jax.Array, weight: jax.Array) -> jax.Array:
+    """Orthonormal basis of the used columns of ``outputs`` by Gram-Schmidt, twice.
+
+    outputs [n, K]; mask [K] bool; weight [n] (0 drops a sample) -> B [n, K], columns of unused
+    or linearly dependent rules are 0.
+    """
+    q = outputs * weight[:, None]
+
+    def add_column(basis, k):
+        v = q[:, k]
+        for _ in range(2):
+            v = v - basis @ (basis.T @ v)
+        norm_sq = v @ v
+        keep = mask[k] & (norm_sq > SPAN_TOLERANCE * jnp.maximum(q[:, k] @ q[:, k], 1.0))
+        column = jnp.where(keep, v / jnp.sqrt(jnp.where(keep, norm_sq, 1.0)), 0.0)
+        return basis.at[:, k].set(column), None
+
+    basis, _ = jax.lax.scan(add_column, jnp.zeros_like(q), jnp.arange(q.shape[1]))
+    return basis
+
+
+def project_off(basis: jax.Array, v: jax.Array) -> jax.Array:
+    """``v - B B^T v``, twice for stability. basis [n, K], v [n] -> [n]."""
+    for _ in range(2):
+        v = v - basis @ (basis.T @ v)
+    return v
+
+
+@struct.dataclass
+class SortedBatch:
+    """Per-feature sort of a batch, reused by every step of a search.
+
+    order [d, n] int32 sample indices by increasing value; sorted_x [d, n].
+    """
+
+    order: jax.Array
+    sorted_x: jax.Array
+
+
+def sort_batch(x: jax.Array) -> SortedBatch:
+    order = jnp.argsort(x, axis=0).T.astype(jnp.int32)
+    return SortedBatch(order, jnp.take_along_axis(x.T, order, axis=1))
+
+
+def _objective(g_sum, count, basis_sum, eps, parent_count=jnp.inf):
+    """Score from the three sufficient statistics; -inf for empty or in-span candidates and for
+    refinements that keep the parent's extent (they cannot change the objective)."""
+    perp_sq = count - jnp.sum(basis_sum**2, axis=-1)
+    valid = (count > 0.5) & (count < parent_count - 0.5)
+    valid &= perp_sq > SPAN_TOLERANCE * jnp.maximum(count, 1.0)
+    score = jnp.abs(g_sum) / (jnp.sqrt(jnp.maximum(perp_sq, 0.0)) + eps)
+    return jnp.where(valid, score, -jnp.inf)
+
+
+def conjunction_score(extent, g_perp, basis, eps):
+    """Objective of one conjunction given its 0/1 extent [n]."""
+    return _objective(extent @ g_perp, jnp.sum(extent), extent @ basis, eps)
+
+
+def refinement_scores(
+    extent: jax.Array,
+    g_perp: jax.Array,
+    basis: jax.Array,
+    batch: SortedBatch,
+    props: Propositions,
+    eps: float,
+) -> jax.Array:
+    """Objective of ``extent & (x_j <= t)`` and ``extent & (x_j >= t)`` for every candidate.
+
+    extent [n] 0/1, g_perp [n], basis [n, K] -> scores [d, T, 2] (last axis: <=, >=), by one
+    prefix sweep per feature.
+    """
+
+    def per_feature(order, sorted_x, thresholds, le_valid, ge_valid):
+        e = extent[order]
+        stats = jnp.concatenate([(e * g_perp[order])[:, None], e[:, None], e[:, None] * basis[order]], 1)
+        prefix = jnp.concatenate([jnp.zeros((1, stats.shape[1]), stats.dtype), jnp.cumsum(stats, 0)])
+        total = prefix[-1]
+        parent = total[1]
+        le = prefix[jnp.searchsorted(sorted_x, thresholds, side="right")]  # [T, 2+K]
+        ge = total - prefix[jnp.searchsorted(sorted_x, thresholds, side="left")]
+        s_le = jnp.where(le_valid, _objective(le[:, 0], le[:, 1], le[:, 2:], eps, parent), -jnp.inf)
+        s_ge = jnp.where(ge_valid, _objective(ge[:, 0], ge[:, 1], ge[:, 2:], eps, parent), -jnp.inf)
+        return jnp.stack([s_le, s_ge], axis=-1)
+
+    return jax.vmap(per_feature)(
+        batch.order, batch.sorted_x, props.thresholds, props.le_valid, props.ge_valid
+    )
+
+
+def _decode(flat_index, props: Propositions):
+    """Flat candidate index over [d, T, 2] -> (feature, threshold, sign)."""
+    d, num_t = props.thresholds.shape
+    feature, rest = jnp.divmod(flat_index, num_t * 2)
+    t_index, direction = jnp.divmod(rest, 2)
+    sign = jnp.where(direction == 0, 1.0, -1.0).astype(props.thresholds.dtype)
+    return feature.astype(jnp.int32), props.thresholds[feature, t_index], sign
+
+
+def _test(x, feature, threshold, sign):
+    return (sign * x[:, feature] <= sign * threshold).astype(x.dtype)
+
+
+def greedy_search(
+    x: jax.Array,
+    g_perp: jax.Array,
+    basis: jax.Array,
+    weight: jax.Array,
+    props: Propositions,
+    max_conditions: int,
+    eps: float,
+) -> Conjunction:
+    """Greedy conjunction search from the empty rule.
+
+    Adds the single best proposition while the objective strictly improves, up to
+    ``max_conditions``; ties go to the first candidate in (feature, threshold, <= before >=) order.
+    x [n, d], g_perp [n], basis [n, K], weight [n] -> Conjunction with [C] fields.
+    """
+    batch = sort_batch(x)
+    start = (weight > 0).astype(x.dtype)
+
+    def step(carry, c):
+        extent, conj, stopped = carry
+        scores = refinement_scores(extent, g_perp, basis, batch, props, eps).reshape(-1)
+        best = jnp.argmax(scores)
+        improves = (~stopped) & (scores[best] > conj.score)
+        feature, threshold, sign = _decode(best, props)
+        conj = Conjunction(
+            features=conj.features.at[c].set(jnp.where(improves, feature, 0)),
+            thresholds=conj.thresholds.at[c].set(jnp.where(improves, threshold, 0.0)),
+            signs=conj.signs.at[c].set(jnp.where(improves, sign, 1.0)),
+            cond_mask=conj.cond_mask.at[c].set(improves),
+            score=jnp.where(improves, scores[best], conj.score),
+        )
+        extent = jnp.where(improves, extent * _test(x, feature, threshold, sign), extent)
+        return (extent, conj, stopped | ~improves), None
+
+    init = Conjunction(
+        features=jnp.zeros(max_conditions, jnp.int32),
+        thresholds=jnp.zeros(max_conditions, x.dtype),
+        signs=jnp.ones(max_conditions, x.dtype),
+        cond_mask=jnp.zeros(max_conditions, bool),
+        score=conjunction_score(start, g_perp, basis, eps),
+    )
+    (_, conj, _), _ = jax.lax.scan(step, (start, init, jnp.array(False)), jnp.arange(max_conditions))
+    return conj
+
+
+def beam_search(
+    x: jax.Array,
+    g_perp: jax.Array,
+    basis: jax.Array,
+    weight: jax.Array,
+    props: Propositions,
+    max_conditions: int,
+    eps: float,
+    beam_width: int,
+) -> Conjunction:
+    """Beam search over conjunctions: keep the ``beam_width`` best refinements at each depth and
+    return the best conjunction seen at any depth (the empty rule included).
+
+    Same arguments as ``greedy_search``; returns a Conjunction with [C] fields.
+    """
+    batch = sort_batch(x)
+    start = (weight > 0).astype(x.dtype)
+    width = beam_width
+    c_max = max_conditions
+    beam_extent = jnp.tile(start, (width, 1))
+    empty = Conjunction(
+        features=jnp.zeros((width, c_max), jnp.int32),
+        thresholds=jnp.zeros((width, c_max), x.dtype),
+        signs=jnp.ones((width, c_max), x.dtype),
+        cond_mask=jnp.zeros((width, c_max), bool),
+        score=jnp.full(width, -jnp.inf, x.dtype).at[0].set(conjunction_score(start, g_perp, basis, eps)),
+    )
+    alive = jnp.zeros(width, bool).at[0].set(True)
+    best = jax.tree.map(lambda leaf: leaf[0], empty)
+
+    def step(carry, c):
+        extents, beam, alive, best = carry
+        scores = jax.vmap(lambda e: refinement_scores(e, g_perp, basis, batch, props, eps))(extents)
+        scores = jnp.where(alive[:, None, None, None], scores, -jnp.inf).reshape(-1)
+        top_scores, top = jax.lax.top_k(scores, width)
+        parent, candidate = jnp.divmod(top, scores.shape[0] // width)
+        feature, threshold, sign = _decode(candidate, props)
+        new_alive = jnp.isfinite(top_scores)
+        beam = Conjunction(
+            features=beam.features[parent].at[:, c].set(feature),
+            thresholds=beam.thresholds[parent].at[:, c].set(threshold),
+            signs=beam.signs[parent].at[:, c].set(sign),
+            cond_mask=beam.cond_mask[parent].at[:, c].set(True),
+            score=top_scores,
+        )
+        extents = extents[parent] * jax.vmap(lambda f, t, s: _test(x, f, t, s))(feature, threshold, sign)
+        leader = jax.tree.map(lambda leaf: leaf[0], beam)
+        better = new_alive[0] & (top_scores[0] > best.score)
+        best = jax.tree.map(lambda new, old: jnp.where(better, new, old), leader, best)
+        return (extents, beam, new_alive, best), None
+
+    (_, _, _, best), _ = jax.lax.scan(step, (beam_extent, empty, alive, best), jnp.arange(c_max))
+    return best

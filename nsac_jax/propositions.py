@@ -1,0 +1,79 @@
+"""Candidate threshold propositions ``x_j <= t`` and ``x_j >= t`` drawn from a batch.
+
+Two modes, both jittable with static shapes:
+
+* ``qcut_thresholds`` -- the OGB reference code's rule: per feature, the edges of
+  ``pandas.qcut(x, 5)`` without the first (linear-interpolation quantiles at 0.2, 0.4, 0.6, 0.8,
+  1.0); a feature with at most 5 distinct values uses every distinct value instead (``x <= v``
+  for all but the largest, ``x >= v`` for all but the smallest).
+* ``quantile_thresholds`` -- ``T`` interior quantiles at levels ``1/(T+1) .. T/(T+1)``, both
+  directions (the RL default: cheap and stable under a changing batch).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+QCUT_BINS = 5
+
+
+@struct.dataclass
+class Propositions:
+    """Candidate thresholds per feature.
+
+    thresholds [d, T]; le_valid [d, T] bool (``x <= t`` is a candidate);
+    ge_valid [d, T] bool (``x >= t`` is a candidate).
+    """
+
+    thresholds: jax.Array
+    le_valid: jax.Array
+    ge_valid: jax.Array
+
+
+def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -> jax.Array:
+    """Linear-interpolation quantiles of the samples with weight > 0. column [n] -> [L]."""
+    n_valid = jnp.sum(weight > 0)
+    big = jnp.finfo(column.dtype).max
+    ordered = jnp.sort(jnp.where(weight > 0, column, big))
+    pos = levels * (n_valid - 1).astype(column.dtype)
+    lo = jnp.floor(pos).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, jnp.maximum(n_valid - 1, 0))
+    frac = pos - lo.astype(column.dtype)
+    return ordered[lo] + frac * (ordered[hi] - ordered[lo])
+
+
+def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    levels = jnp.arange(1, QCUT_BINS + 1, dtype=column.dtype) / QCUT_BINS
+    edges = _masked_quantiles(column, weight, levels)
+    big = jnp.finfo(column.dtype).max
+    valid_values = jnp.where(weight > 0, column, big)
+    distinct = jnp.unique(valid_values, size=QCUT_BINS + 1, fill_value=big)
+    is_value = distinct < big
+    n_distinct = jnp.sum(is_value)
+    few = n_distinct <= QCUT_BINS
+    values = distinct[:QCUT_BINS]
+    index = jnp.arange(QCUT_BINS)
+    thresholds = jnp.where(few, values, edges)
+    le_valid = jnp.where(few, index < n_distinct - 1, True)
+    ge_valid = jnp.where(few, (index > 0) & (index < n_distinct), True)
+    return thresholds, le_valid, ge_valid
+
+
+def qcut_thresholds(x: jax.Array, weight: jax.Array | None = None) -> Propositions:
+    """The reference code's propositions. x [n, d], weight [n] (0 = ignore) -> T = 5."""
+    if weight is None:
+        weight = jnp.ones(x.shape[0], x.dtype)
+    thresholds, le_valid, ge_valid = jax.vmap(_qcut_column, in_axes=(1, None))(x, weight)
+    return Propositions(thresholds, le_valid, ge_valid)
+
+
+def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | None = None) -> Propositions:
+    """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds."""
+    if weight is None:
+        weight = jnp.ones(x.shape[0], x.dtype)
+    levels = jnp.arange(1, num_thresholds + 1, dtype=x.dtype) / (num_thresholds + 1)
+    thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
+    valid = jnp.ones(thresholds.shape, bool)
+    return Propositions(thresholds, valid, valid)

@@ -1,0 +1,102 @@
+"""Fully-corrective weight refit: damped Newton steps on ``sum_i l_i(F_i) + (reg/2)||w||^2``.
+
+``F_i [A] = sum_k w_ak q_ik a`` are the per-action scores of sample ``i``. The loss is any
+per-sample function ``l(F_i, target_i)`` (squared, logistic, the actor's policy-gradient loss);
+its gradient ``[A]`` and Hessian ``[A, A]`` per sample are taken by autodiff and assembled into
+the small dense ``[A*K, A*K]`` Newton system, so its cost is ``O(n A^2 K^2)``. Every step is made
+safe: unused rules are pinned at weight 0, the Hessian's eigenvalues are clipped from below
+(``min_curvature``), and a backtracking line search only accepts steps that lower the loss, so
+the loss never increases and no step creates NaN or inf.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+SampleLoss = Callable[[jax.Array, Any], jax.Array]  # (F_i [A], target_i) -> scalar
+
+LINE_SEARCH_HALVINGS = 12
+
+
+def squared_loss(score: jax.Array, y: jax.Array) -> jax.Array:
+    """``(y - s)^2`` for a single-output ensemble (score [1])."""
+    return (y - score[0]) ** 2
+
+
+def logistic_loss(score: jax.Array, y: jax.Array) -> jax.Array:
+    """``ln(1 + exp(-y s))`` with ``y in {-1, +1}`` (score [1])."""
+    return jnp.logaddexp(0.0, -y * score[0])
+
+
+def total_loss(
+    weights: jax.Array,
+    rule_mask: jax.Array,
+    outputs: jax.Array,
+    sample_loss: SampleLoss,
+    targets: Any,
+    sample_weight: jax.Array,
+    reg: float,
+) -> jax.Array:
+    """``sum_i sample_weight_i l(F_i, target_i) + (reg/2) ||w||^2``.
+
+    weights/rule_mask [A, K], outputs [n, A, K], sample_weight [n].
+    """
+    w = jnp.where(rule_mask, weights, 0.0)
+    scores = jnp.einsum("nak,ak->na", outputs, w)
+    per_sample = jax.vmap(sample_loss)(scores, targets)
+    return jnp.sum(sample_weight * per_sample) + 0.5 * reg * jnp.sum(w**2)
+
+
+def newton_refit(
+    weights: jax.Array,
+    rule_mask: jax.Array,
+    outputs: jax.Array,
+    sample_loss: SampleLoss,
+    targets: Any,
+    sample_weight: jax.Array,
+    reg: float,
+    num_steps: int,
+    min_curvature: float = 1e-8,
+) -> jax.Array:
+    """Run ``num_steps`` damped Newton steps from ``weights``; returns the refit weights [A, K].
+
+    weights/rule_mask [A, K], outputs [n, A, K], targets pytree with leading axis n,
+    sample_weight [n]. Unused rules keep weight 0.
+    """
+    num_a, num_k = weights.shape
+    size = num_a * num_k
+    flat_mask = rule_mask.reshape(-1)
+    loss_of = lambda w: total_loss(w, rule_mask, outputs, sample_loss, targets, sample_weight, reg)  # noqa: E731
+    score_grad = jax.vmap(jax.grad(sample_loss))
+    score_hess = jax.vmap(jax.hessian(sample_loss))
+    steps = 0.5 ** jnp.arange(LINE_SEARCH_HALVINGS + 1, dtype=weights.dtype)
+
+    def newton_step(w, _):
+        w = jnp.where(rule_mask, w, 0.0)
+        scores = jnp.einsum("nak,ak->na", outputs, w)
+        d1 = score_grad(scores, targets) * sample_weight[:, None]  # [n, A]
+        d2 = score_hess(scores, targets) * sample_weight[:, None, None]  # [n, A, A]
+        grad = (jnp.einsum("nak,na->ak", outputs, d1) + reg * w).reshape(-1)
+        hess = jnp.einsum("nak,nab,nbl->akbl", outputs, d2, outputs).reshape(size, size)
+        hess = hess + reg * jnp.eye(size, dtype=w.dtype)
+        pair = flat_mask[:, None] & flat_mask[None, :]
+        hess = jnp.where(pair, hess, jnp.eye(size, dtype=w.dtype))
+        grad = jnp.where(flat_mask, grad, 0.0)
+        hess = 0.5 * (hess + hess.T)
+        eigval, eigvec = jnp.linalg.eigh(hess)
+        eigval = jnp.maximum(eigval, jnp.maximum(min_curvature, 1e-6 * jnp.max(jnp.abs(eigval))))
+        direction = -(eigvec @ ((eigvec.T @ grad) / eigval)).reshape(num_a, num_k)
+        direction = jnp.where(jnp.isfinite(direction), direction, 0.0)
+        current = loss_of(w)
+        trial = jax.vmap(lambda s: loss_of(w + s * direction))(steps)
+        accept = jnp.isfinite(trial) & (trial < current)
+        first = jnp.argmax(accept)
+        step_size = jnp.where(accept[first], steps[first], 0.0)
+        return w + step_size * direction, None
+
+    refit, _ = jax.lax.scan(newton_step, jnp.where(rule_mask, weights, 0.0), None, length=num_steps)
+    return refit
