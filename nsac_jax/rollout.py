@@ -1,0 +1,92 @@
+"""Vectorised rollouts of ``E`` gymnax environments with episode-return bookkeeping.
+
+A policy is any ``act(key, obs [E, d]) -> (actions [E] int32, log_probs [E, A])``, so the rule
+actor, the MLP actors of the warm start and the baselines all share this code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+Act = Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+
+
+def flat_obs(obs: jax.Array, num_envs: int) -> jax.Array:
+    """Observations as float32 feature vectors: [E, ...] -> [E, d]."""
+    return jnp.reshape(obs, (num_envs, -1)).astype(jnp.float32)
+
+
+@struct.dataclass
+class EnvRunner:
+    """State of ``E`` environments: env_state (pytree, leading E), obs [E, d], the return of the
+    running episode [E], the return of the last finished episode [E] and finished counts [E]."""
+
+    env_state: Any
+    obs: jax.Array
+    episode_return: jax.Array
+    last_return: jax.Array
+    episodes_done: jax.Array
+
+
+@struct.dataclass
+class Transition:
+    """One step of every env: obs/next_obs [E, d] (next_obs before auto-reset), action [E],
+    log_probs [E, A] of the acting policy, reward/terminated/done [E]."""
+
+    obs: jax.Array
+    action: jax.Array
+    log_probs: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    done: jax.Array
+
+
+def reset_runner(key: jax.Array, env, env_params, num_envs: int) -> EnvRunner:
+    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), env_params)
+    zeros = jnp.zeros(num_envs, jnp.float32)
+    return EnvRunner(env_state, flat_obs(obs, num_envs), zeros, zeros, jnp.zeros(num_envs, jnp.int32))
+
+
+def env_step(key: jax.Array, env, env_params, runner: EnvRunner, action: jax.Array):
+    """Step every env once. -> (runner, reward [E], terminated [E], done [E], next_obs [E, d])."""
+    num_envs = runner.obs.shape[0]
+    obs, env_state, reward, terminated, truncated, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+        jax.random.split(key, num_envs), runner.env_state, action, env_params
+    )
+    reward = reward.astype(jnp.float32)
+    done = jnp.logical_or(terminated, truncated)
+    episode_return = runner.episode_return + reward
+    runner = EnvRunner(
+        env_state=env_state,
+        obs=flat_obs(obs, num_envs),
+        episode_return=jnp.where(done, 0.0, episode_return),
+        last_return=jnp.where(done, episode_return, runner.last_return),
+        episodes_done=runner.episodes_done + done.astype(jnp.int32),
+    )
+    return runner, reward, terminated, done, flat_obs(info["final_observation"], num_envs)
+
+
+def collect(key: jax.Array, env, env_params, runner: EnvRunner, act: Act, num_steps: int):
+    """Run ``num_steps`` steps of every env with ``act``. -> (runner, Transition with [S, E] leaves)."""
+
+    def one_step(runner, step_key):
+        act_key, env_key = jax.random.split(step_key)
+        action, log_probs = act(act_key, runner.obs)
+        new_runner, reward, terminated, done, next_obs = env_step(env_key, env, env_params, runner, action)
+        return new_runner, Transition(runner.obs, action, log_probs, reward, next_obs, terminated, done)
+
+    return jax.lax.scan(one_step, runner, jax.random.split(key, num_steps))
+
+
+def recent_return(runner: EnvRunner) -> jax.Array:
+    """Mean return of the last finished episode over envs that finished one (NaN if none)."""
+    finished = runner.episodes_done > 0
+    total = jnp.sum(jnp.where(finished, runner.last_return, 0.0))
+    count = jnp.sum(finished)
+    return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)

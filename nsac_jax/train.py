@@ -1,0 +1,188 @@
+"""NSAC training: a neural critic and a rule-ensemble actor in one compiled ``lax.scan``.
+
+``make_train(config) -> train(key) -> TrainResult``; ``jax.vmap(train)`` runs many seeds. One
+update: roll out ``E`` envs for ``S`` steps with the rule actor's softmax policy; advantages by
+GAE(lambda) or TD(0); a few epochs of Adam on the critic's squared error; then one boosting step
+of the actor (add one rule per action while the ensembles have free slots, else try replacing the
+weakest), the weights refit by damped Newton steps on
+``-mean(A_i log pi(a_i|s_i)) + kl_coef * mean KL(pi_old || pi) - entropy_coef * H + (reg/2)||w||^2``.
+The KL penalty to the rollout policy is the trust region that keeps the refit stable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+import envs
+from nsac_jax import advantages as adv_lib
+from nsac_jax import boosting, propositions
+from nsac_jax.config import NSACConfig
+from nsac_jax.critic import MLP, fit_minibatches, value_loss
+from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
+from nsac_jax.rules import RuleEnsemble, empty_ensemble, log_probs, sample_actions
+from nsac_jax.warm_start import warm_start
+
+
+def policy_gradient_loss(kl_coef: float, entropy_coef: float):
+    """Per-sample actor loss on the scores ``F [A]``; target = (action, advantage, old_log_probs [A])."""
+
+    def sample_loss(score, target):
+        action, advantage, old_log_probs = target
+        logp = jax.nn.log_softmax(score)
+        kl = jnp.sum(jnp.exp(old_log_probs) * (old_log_probs - logp))
+        entropy = -jnp.sum(jnp.exp(logp) * logp)
+        return -advantage * logp[action] + kl_coef * kl - entropy_coef * entropy
+
+    return sample_loss
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a training run carries from one update to the next."""
+
+    runner: EnvRunner
+    ensemble: RuleEnsemble
+    critic_params: Any
+    critic_opt_state: Any
+    key: jax.Array
+    update: jax.Array
+
+
+@struct.dataclass
+class TrainResult:
+    """Outcome of ``train(key)``: the final state and per-update metrics ([U] arrays; under
+    ``vmap`` every leaf gains a leading seed axis)."""
+
+    ensemble: RuleEnsemble
+    critic_params: Any
+    state: TrainState
+    metrics: dict[str, jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The pieces of a training run for one config; every method is a pure, jittable function."""
+
+    config: NSACConfig
+    env: Any
+    env_params: Any
+    obs_dim: int
+    num_actions: int
+
+    @property
+    def critic(self) -> MLP:
+        return MLP(self.config.critic_hidden)
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        return optax.adam(self.config.critic_lr)
+
+    @property
+    def search(self) -> boosting.SearchConfig:
+        c = self.config
+        return boosting.SearchConfig(
+            search=c.search, beam_width=c.beam_width, eps=c.ogb_eps, reg=c.actor_reg,
+            newton_steps=c.newton_steps, replacement=c.replacement,
+        )
+
+    def init(self, key: jax.Array) -> TrainState:
+        c = self.config
+        env_key, critic_key, key = jax.random.split(key, 3)
+        runner = reset_runner(env_key, self.env, self.env_params, c.num_envs)
+        critic_params = self.critic.init(critic_key, runner.obs)
+        state = TrainState(
+            runner=runner,
+            ensemble=empty_ensemble(self.num_actions, c.num_rules, c.max_conditions),
+            critic_params=critic_params,
+            critic_opt_state=self.optimizer.init(critic_params),
+            key=key,
+            update=jnp.zeros((), jnp.int32),
+        )
+        if c.warm_start_updates > 0:
+            state = warm_start(self, state)
+        return state
+
+    def critic_update(self, key, state: TrainState, traj):
+        """Advantages from the current critic, then the critic's epochs. -> (advantages [S, E], state, loss)."""
+        c = self.config
+        values = self.critic.apply(state.critic_params, traj.obs)
+        next_values = self.critic.apply(state.critic_params, traj.next_obs)
+        adv, targets = adv_lib.advantages(
+            c.advantage, values, next_values, traj.reward, traj.terminated, traj.done, c.gamma, c.gae_lambda
+        )
+        data = (traj.obs.reshape(-1, self.obs_dim), targets.reshape(-1))
+        params, opt_state, loss = fit_minibatches(
+            key, state.critic_params, state.critic_opt_state, self.optimizer, value_loss(self.critic),
+            data, c.critic_epochs, c.critic_minibatches,
+        )
+        return adv, state.replace(critic_params=params, critic_opt_state=opt_state), loss
+
+    def update(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:
+        c = self.config
+        key, rollout_key, critic_key = jax.random.split(state.key, 3)
+        ensemble = state.ensemble
+
+        def act(k, obs):
+            return sample_actions(k, ensemble, obs), log_probs(ensemble, obs)
+
+        runner, traj = collect(rollout_key, self.env, self.env_params, state.runner, act, c.rollout_steps)
+        adv, state, critic_loss = self.critic_update(critic_key, state, traj)
+        n = c.steps_per_update
+        adv = adv.reshape(n)
+        if c.normalize_advantages:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        x = traj.obs.reshape(n, self.obs_dim)
+        old_logp = traj.log_probs.reshape(n, self.num_actions)
+        weight = jnp.full(n, 1.0 / n, jnp.float32)
+        batch = boosting.Batch(
+            x, (traj.action.reshape(n), adv, old_logp), weight,
+            propositions.quantile_thresholds(x, c.num_thresholds),
+        )
+        loss = policy_gradient_loss(c.kl_coef, c.entropy_coef)
+        ensemble, info = boosting.boost_step(ensemble, batch, loss, self.search)
+        probs = jnp.exp(old_logp)
+        metrics = {
+            "env_steps": (state.update + 1) * n + c.warm_start_updates * n,
+            "return_mean": recent_return(runner),
+            "value_loss": critic_loss,
+            "entropy": -jnp.mean(jnp.sum(probs * old_logp, axis=-1)),
+            "actor_loss": info.loss,
+            "rules": jnp.sum(ensemble.rule_mask),
+            "replacement_accepted": info.accepted & jnp.any(info.full),
+        }
+        state = state.replace(runner=runner, ensemble=ensemble, key=key, update=state.update + 1)
+        return state, metrics
+
+    def run(self, state: TrainState, num_updates: int):
+        """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""
+        return jax.lax.scan(self.update, state, None, length=num_updates)
+
+    def result(self, state: TrainState, metrics) -> TrainResult:
+        return TrainResult(state.ensemble, state.critic_params, state, metrics)
+
+
+def make_trainer(config: NSACConfig) -> Trainer:
+    """Validate ``config`` (raises ``ValueError`` naming the bad field) and build its Trainer."""
+    if not isinstance(config, NSACConfig):
+        raise TypeError(f"config: expected an NSACConfig, got {type(config).__name__}")
+    env, env_params = envs.make(config.env)
+    spec = envs.spec(config.env)
+    config.validate(spec.obs_dim)
+    return Trainer(config, env, env_params, spec.obs_dim, spec.num_actions)
+
+
+def make_train(config: NSACConfig):
+    """``train(key) -> TrainResult``: the whole run as one pure function, to ``jit``/``vmap``."""
+    trainer = make_trainer(config)
+
+    def train(key: jax.Array) -> TrainResult:
+        state, metrics = trainer.run(trainer.init(key), config.num_updates)
+        return trainer.result(state, metrics)
+
+    return train
