@@ -1,5 +1,9 @@
 """Jittable environments with gymnax 1.x's functional API, and their feature/action names."""
 
+from envs import hvac
 from envs.registry import EnvSpec, list_envs, make, register, spec
+
+register("HVAC-1Zone-v0", hvac.make_1zone, hvac.feature_names(1), hvac.ACTION_NAMES)
+register("HVAC-5Zone-v0", hvac.make_5zone, hvac.feature_names(5), hvac.ACTION_NAMES)
 
 __all__ = ["EnvSpec", "list_envs", "make", "register", "spec"]
