@@ -1,0 +1,60 @@
+"""Real Sinergym/EnergyPlus through the bridge, a few hundred steps (installs the worker env)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs import hvac, sinergym_setup
+
+ENV_ID = "Eplus-5zone-hot-discrete-v1"
+
+
+@pytest.fixture(scope="module")
+def real_env():
+    try:
+        sinergym_setup.find_python()
+    except sinergym_setup.SinergymSetupError as err:
+        pytest.skip(f"no Python >= 3.12 for the Sinergym worker: {err}")
+    sinergym_setup.setup_worker_env()  # idempotent; about 80 s the first time
+    env, params = envs.make(f"sinergym:{ENV_ID}")
+    yield env, params
+    env.close()
+
+
+def test_real_sinergym_through_the_bridge(real_env):
+    env, params = real_env
+    spec = envs.spec(f"sinergym:{ENV_ID}")
+    assert spec.feature_names == hvac.feature_names(1)
+    assert spec.action_names == hvac.ACTION_NAMES
+    assert params.max_steps_in_episode == 35039
+    num_envs, steps = 2, 300
+    actions = jax.random.randint(jax.random.key(0), (steps, num_envs), 0, 10)
+
+    @jax.jit
+    def run(key):
+        obs, state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+        def body(state, a):
+            obs, state, r, term, trunc, info = jax.vmap(env.step)(
+                jax.random.split(key, num_envs), state, a)
+            return state, (obs, r, term, trunc, info)
+
+        return obs, jax.lax.scan(body, state, actions)[1]
+
+    obs0, (obs, r, term, trunc, info) = jax.block_until_ready(run(jax.random.key(1)))
+    names = spec.feature_names
+    assert obs.shape == (steps, num_envs, 17)
+    assert not np.asarray(term).any() and not np.asarray(trunc).any()
+    np.testing.assert_allclose(obs[:, :, names.index("heating_setpoint")],
+                               np.asarray(hvac.HEATING_SETPOINTS)[np.asarray(actions)])
+    np.testing.assert_allclose(r, info["energy_term"] + info["comfort_term"], rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(info["energy_term"],
+                               -0.5e-4 * obs[:, :, names.index("HVAC_electricity_demand_rate")],
+                               rtol=1e-4)
+    # same weather in both workers; zone temperatures differ with the actions
+    np.testing.assert_allclose(obs[:, 0, 3], obs[:, 1, 3])
+    assert 10 < float(obs[:, :, 9].mean()) < 30
+    np.testing.assert_array_equal(obs[-1, 0, :3], [1, 4, 3])  # 300 steps: 4 Jan, 03:00
