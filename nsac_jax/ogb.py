@@ -10,14 +10,17 @@ threshold of one (feature, direction) is scored by one sorted prefix sweep of cu
 from __future__ import annotations
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from flax import struct
 
 from nsac_jax.propositions import Propositions
 
-# A candidate whose component orthogonal to the current rules has squared norm below this
-# (relative to its size) lies in their span: it adds nothing and is rejected.
-SPAN_TOLERANCE = 1e-6
+
+
+def span_tolerance(dtype) -> float:
+    """Relative tolerance below which an orthogonal residual counts as 0 (the reference's rule)."""
+    return float(np.sqrt(32.0 * np.finfo(dtype).eps))
 
 
 @struct.dataclass
@@ -43,9 +46,9 @@ def orthonormal_basis(outputs: jax.Array, mask: jax.Array, weight: jax.Array) ->
         v = q[:, k]
         for _ in range(2):
             v = v - basis @ (basis.T @ v)
-        norm_sq = v @ v
-        keep = mask[k] & (norm_sq > SPAN_TOLERANCE * jnp.maximum(q[:, k] @ q[:, k], 1.0))
-        column = jnp.where(keep, v / jnp.sqrt(jnp.where(keep, norm_sq, 1.0)), 0.0)
+        norm = jnp.sqrt(v @ v)
+        keep = mask[k] & (norm > span_tolerance(q.dtype) * jnp.maximum(jnp.sqrt(q[:, k] @ q[:, k]), 1.0))
+        column = jnp.where(keep, v / jnp.where(keep, norm, 1.0), 0.0)
         return basis.at[:, k].set(column), None
 
     basis, _ = jax.lax.scan(add_column, jnp.zeros_like(q), jnp.arange(q.shape[1]))
@@ -76,13 +79,16 @@ def sort_batch(x: jax.Array) -> SortedBatch:
 
 
 def _objective(g_sum, count, basis_sum, eps, parent_count=jnp.inf):
-    """Score from the three sufficient statistics; -inf for empty or in-span candidates and for
+    """``|g_perp . q| / (||q_perp|| + eps)`` from the sufficient statistics of ``q``: the sum of
+    ``g_perp``, the size ``|q|`` and ``B^T q`` ([..., K]). -inf for empty candidates, for those
+    with ``||q_perp|| <= eps`` (in the span of the current rules, duplicates included) and for
     refinements that keep the parent's extent (they cannot change the objective)."""
-    perp_sq = count - jnp.sum(basis_sum**2, axis=-1)
-    valid = (count > 0.5) & (count < parent_count - 0.5)
-    valid &= perp_sq > SPAN_TOLERANCE * jnp.maximum(count, 1.0)
-    score = jnp.abs(g_sum) / (jnp.sqrt(jnp.maximum(perp_sq, 0.0)) + eps)
-    return jnp.where(valid, score, -jnp.inf)
+    proj_sq = jnp.sum(basis_sum**2, axis=-1)
+    residual = count - proj_sq
+    tol = span_tolerance(count.dtype) * jnp.maximum(jnp.maximum(count, proj_sq), 1.0)
+    norm = jnp.sqrt(jnp.where(residual > tol, residual, 0.0))
+    valid = (count > 0.5) & (count < parent_count - 0.5) & (norm > eps)
+    return jnp.where(valid, jnp.abs(g_sum) / (norm + eps), -jnp.inf)
 
 
 def conjunction_score(extent, g_perp, basis, eps):
@@ -121,6 +127,22 @@ def refinement_scores(
     )
 
 
+def candidate_rank(batch: SortedBatch, props: Propositions, num_valid: jax.Array) -> jax.Array:
+    """Tie-break priority of every candidate [d*T*2]: smaller support on the batch first, then
+    (feature, threshold, <= before >=) order, as in the reference implementation."""
+    below = jax.vmap(lambda sx, t: jnp.searchsorted(sx, t, side="right"))(batch.sorted_x, props.thresholds)
+    below_strict = jax.vmap(lambda sx, t: jnp.searchsorted(sx, t, side="left"))(batch.sorted_x, props.thresholds)
+    support = jnp.stack([below - (batch.sorted_x.shape[1] - num_valid), num_valid - below_strict], -1)
+    order = jnp.argsort(support.reshape(-1), stable=True)
+    return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
+
+
+def first_best(scores: jax.Array, rank: jax.Array) -> jax.Array:
+    """Index of the maximum of ``scores`` [m], ties to the lowest ``rank`` [m]."""
+    best = jnp.max(scores)
+    return jnp.argmin(jnp.where(scores == best, rank, jnp.iinfo(rank.dtype).max))
+
+
 def _decode(flat_index, props: Propositions):
     """Flat candidate index over [d, T, 2] -> (feature, threshold, sign)."""
     d, num_t = props.thresholds.shape
@@ -151,11 +173,12 @@ def greedy_search(
     """
     batch = sort_batch(x)
     start = (weight > 0).astype(x.dtype)
+    rank = candidate_rank(batch, props, jnp.sum(weight > 0))
 
     def step(carry, c):
         extent, conj, stopped = carry
         scores = refinement_scores(extent, g_perp, basis, batch, props, eps).reshape(-1)
-        best = jnp.argmax(scores)
+        best = first_best(scores, rank)
         improves = (~stopped) & (scores[best] > conj.score)
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
