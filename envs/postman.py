@@ -1,0 +1,238 @@
+"""Postman-v0: a jittable multi-letter pick-up-and-deliver grid task (Dietterich's Taxi, L letters).
+
+A postman walks a G x G grid. Each of L letters has a pickup cell and a different destination
+cell; its status is 0 (waiting), 1 (carried) or 2 (delivered).
+
+- reset: the postman's cell is uniform over the grid; each letter's (pickup, destination) is
+  uniform over ordered pairs of distinct cells (the law of redrawing independent uniform cells
+  until they differ); every letter waits.
+- actions: 0 south (row+1), 1 north (row-1), 2 east (col+1), 3 west (col-1), each clamped at
+  the grid edge, reward -1; 4 pickup: every waiting letter whose pickup cell is the postman's
+  cell becomes carried, reward -1 if at least one was picked up, else -10; 5 dropoff: every
+  carried letter whose destination is the postman's cell is delivered, +20 per letter, or -10
+  if none was.
+- the episode terminates when every letter is delivered and is truncated after ``max_steps``.
+- observation float32 ``(2 + 5L,)``: ``[row, col]``, then per letter
+  ``[status, pickup_row - row, pickup_col - col, dest_row - row, dest_col - col]``.
+
+``optimal_return`` gives the exact optimal return, averaged over sampled layouts.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from gymnax.environments import environment, spaces
+
+ACTION_NAMES = ("south", "north", "east", "west", "pickup", "dropoff")
+PICKUP, DROPOFF = 4, 5
+# (row, col) displacement of each action.
+_MOVES = jnp.array([[1, 0], [-1, 0], [0, 1], [0, -1], [0, 0], [0, 0]], jnp.int32)
+
+WAITING, CARRIED, DELIVERED = 0, 1, 2
+
+
+def feature_names(num_letters: int) -> tuple[str, ...]:
+    """Names of the ``2 + 5 * num_letters`` observation entries."""
+    per_letter = ("status", "pickup_drow", "pickup_dcol", "dest_drow", "dest_dcol")
+    return ("row", "col") + tuple(
+        f"letter{i}_{name}" for i in range(num_letters) for name in per_letter
+    )
+
+
+@struct.dataclass
+class EnvState(environment.EnvState):
+    """Postman position and letters (L = ``num_letters``), all int32.
+
+    pos: ``(2,)`` row, col. pickup, dest: ``(L, 2)`` cells. status: ``(L,)`` 0/1/2.
+    time: ``()`` steps taken in this episode.
+    """
+
+    pos: jax.Array
+    pickup: jax.Array
+    dest: jax.Array
+    status: jax.Array
+    time: int
+
+
+@struct.dataclass
+class EnvParams:
+    """Grid side G, number of letters L (static: it fixes array shapes) and time limit."""
+
+    grid_size: int = 5
+    num_letters: int = struct.field(pytree_node=False, default=3)
+    max_steps: int = 200
+
+    @property
+    def max_steps_in_episode(self) -> int:
+        """gymnax's name for the time limit (read-only alias of ``max_steps``)."""
+        return self.max_steps
+
+
+def apply_action(
+    state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[EnvState, jax.Array]:
+    """Move or handle letters; returns ``(next_state, reward float32 ())``, ``time`` unchanged."""
+    pos = jnp.clip(state.pos + _MOVES[action], 0, params.grid_size - 1)
+    at_pickup = jnp.all(state.pickup == state.pos, axis=-1)
+    at_dest = jnp.all(state.dest == state.pos, axis=-1)
+    picked = (action == PICKUP) & (state.status == WAITING) & at_pickup
+    dropped = (action == DROPOFF) & (state.status == CARRIED) & at_dest
+    status = jnp.where(picked, CARRIED, jnp.where(dropped, DELIVERED, state.status))
+    num_dropped = jnp.sum(dropped)
+    reward = jnp.where(
+        action == PICKUP,
+        jnp.where(jnp.any(picked), -1.0, -10.0),
+        jnp.where(action == DROPOFF, jnp.where(num_dropped > 0, 20.0 * num_dropped, -10.0), -1.0),
+    )
+    return state.replace(pos=pos, status=status), reward.astype(jnp.float32)
+
+
+def _below(words: jax.Array, n: int | jax.Array) -> jax.Array:
+    """int32 in ``[0, n)`` from uniform uint32 ``words`` (any shape): off uniform by < n / 2**32."""
+    return (words % jnp.asarray(n, jnp.uint32)).astype(jnp.int32)
+
+
+class Postman(environment.Environment[EnvState, EnvParams]):
+    """Postman-v0 as a gymnax environment (semantics in the module docstring)."""
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def step_env(
+        self, key: jax.Array, state: EnvState, action: int | jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[Any, Any]]:
+        """Returns ``(obs (2 + 5L,), state, reward (), terminated (), {})``; deterministic."""
+        state, reward = apply_action(state, action, params)
+        state = state.replace(time=state.time + 1)
+        return self.get_obs(state), state, reward, self.is_terminated(state, params), {}
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        """Random postman cell and letter layout; returns ``(obs (2 + 5L,), state)``."""
+        num_cells = params.grid_size * params.grid_size
+        words = jax.random.bits(key, (1 + 2 * params.num_letters,), jnp.uint32)
+        pos = _below(words[0], num_cells)
+        pickup = _below(words[1 : 1 + params.num_letters], num_cells)
+        dest = (pickup + 1 + _below(words[1 + params.num_letters :], num_cells - 1)) % num_cells
+        state = EnvState(
+            pos=jnp.stack(jnp.divmod(pos, params.grid_size)),
+            pickup=jnp.stack(jnp.divmod(pickup, params.grid_size), axis=-1),
+            dest=jnp.stack(jnp.divmod(dest, params.grid_size), axis=-1),
+            status=jnp.zeros(params.num_letters, jnp.int32),
+            time=jnp.int32(0),
+        )
+        return self.get_obs(state), state
+
+    def get_obs(self, state: EnvState, params=None, key=None) -> jax.Array:
+        """float32 ``(2 + 5L,)``: position, then per letter status and offsets to its cells."""
+        letters = jnp.concatenate(
+            [state.status[:, None], state.pickup - state.pos, state.dest - state.pos], axis=1
+        )
+        return jnp.concatenate([state.pos, letters.reshape(-1)]).astype(jnp.float32)
+
+    def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """Every letter delivered (bool ``()``)."""
+        return jnp.all(state.status == DELIVERED)
+
+    @property
+    def name(self) -> str:
+        return "Postman-v0"
+
+    @property
+    def num_actions(self) -> int:
+        return 6
+
+    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
+        return spaces.Discrete(6)
+
+    def observation_space(self, params: EnvParams) -> spaces.Box:
+        """Bounds: position 0..G-1, status 0..2, offsets -(G-1)..G-1."""
+        g = params.grid_size - 1
+        low = [0.0, 0.0] + [0.0, -g, -g, -g, -g] * params.num_letters
+        high = [g, g] + [2.0, g, g, g, g] * params.num_letters
+        shape = (2 + 5 * params.num_letters,)
+        return spaces.Box(jnp.array(low), jnp.array(high), shape, jnp.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Exact optimal return: finite-horizon dynamic programming over (cell, letter statuses).
+
+
+def _all_states(layout: EnvState, params: EnvParams) -> EnvState:
+    """Every (cell, statuses) combination on ``layout``'s letters, batched ``(G*G * 3**L,)``.
+
+    Index ``s = cell * 3**L + sum_i status_i * 3**i`` with ``cell = row * G + col``.
+    """
+    num_codes = 3**params.num_letters
+    index = jnp.arange(params.grid_size**2 * num_codes)
+    cell, code = jnp.divmod(index, num_codes)
+    status = (code[:, None] // 3 ** jnp.arange(params.num_letters)) % 3
+    batch = index.shape[0]
+    return EnvState(
+        pos=jnp.stack(jnp.divmod(cell, params.grid_size), axis=-1),
+        pickup=jnp.broadcast_to(layout.pickup, (batch, params.num_letters, 2)),
+        dest=jnp.broadcast_to(layout.dest, (batch, params.num_letters, 2)),
+        status=status.astype(jnp.int32),
+        time=jnp.zeros(batch, jnp.int32),
+    )
+
+
+def _state_index(state: EnvState, params: EnvParams) -> jax.Array:
+    """Index of ``state`` in ``_all_states`` (int32, batch shape of ``state.status[..., 0]``)."""
+    cell = state.pos[..., 0] * params.grid_size + state.pos[..., 1]
+    code = jnp.sum(state.status * 3 ** jnp.arange(params.num_letters), axis=-1)
+    return cell * 3**params.num_letters + code
+
+
+def _optimal_value(state: EnvState, params: EnvParams) -> jax.Array:
+    """Optimal return (float32 ``()``) from one unbatched ``state``, ``max_steps - time`` left."""
+    states = _all_states(state, params)
+    actions = jnp.arange(6)
+    successors, rewards = jax.vmap(
+        lambda s: jax.vmap(lambda a: apply_action(s, a, params))(actions)
+    )(states)  # batched (num_states, 6)
+    nxt = _state_index(successors, params)
+    ends = jnp.all(successors.status == DELIVERED, axis=-1)
+    finished = jnp.all(states.status == DELIVERED, axis=-1)
+
+    def backup(value):
+        best = jnp.max(rewards + jnp.where(ends, 0.0, value[nxt]), axis=1)
+        return jnp.where(finished, 0.0, best)
+
+    # value_k = optimal return with k steps left; it stops changing once k covers every plan.
+    def unfinished(carry):
+        k, value, previous = carry
+        return (k < params.max_steps - state.time) & jnp.any(value != previous)
+
+    def iterate(carry):
+        k, value, _ = carry
+        return k + 1, backup(value), value
+
+    zero = jnp.zeros(nxt.shape[0], jnp.float32)
+    _, value, _ = jax.lax.while_loop(
+        unfinished, iterate, (jnp.int32(0), zero, jnp.full_like(zero, jnp.nan))
+    )
+    return value[_state_index(state, params)]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def optimal_values(params: EnvParams, states: EnvState) -> jax.Array:
+    """Exact optimal return from each of a batch of states ``(B,)`` (float32 ``(B,)``).
+
+    Finite-horizon dynamic programming over (cell, letter statuses) with the states'
+    remaining ``max_steps - time`` steps, so truncation is accounted for. ``params`` is
+    static (hashable, plain Python numbers).
+    """
+    return jax.lax.map(lambda s: _optimal_value(s, params), states, batch_size=64)
+
+
+def optimal_return(params: EnvParams, key: jax.Array, num_layouts: int = 1000) -> float:
+    """Mean exact optimal return over ``num_layouts`` layouts drawn by ``reset``."""
+    keys = jax.random.split(key, num_layouts)
+    _, states = jax.vmap(Postman().reset_env, in_axes=(0, None))(keys, params)
+    return float(jnp.mean(optimal_values(params, states)))

@@ -1,0 +1,264 @@
+"""Postman-v0: hand-written episodes, the spec's corner cases, and the exact optimal return."""
+
+import heapq
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from envs import postman
+
+SOUTH, NORTH, EAST, WEST, PICKUP, DROPOFF = range(6)
+ENV = postman.Postman()
+step_env = jax.jit(ENV.step_env)
+step = jax.jit(ENV.step)
+
+
+def _state(pos, pickup, dest, status=None, time=0):
+    """A hand-made state: ``pos`` (row, col), ``pickup``/``dest`` lists of (row, col)."""
+    return postman.EnvState(
+        pos=jnp.array(pos, jnp.int32),
+        pickup=jnp.array(pickup, jnp.int32),
+        dest=jnp.array(dest, jnp.int32),
+        status=jnp.array(status if status is not None else [0] * len(pickup), jnp.int32),
+        time=jnp.int32(time),
+    )
+
+
+def _reset_batch(key, num, params):
+    """``num`` fresh episodes: batched ``(obs, state)``."""
+    return jax.vmap(ENV.reset, in_axes=(0, None))(jax.random.split(key, num), params)
+
+
+def _run(state, actions, params):
+    """Step ``actions`` without auto-reset; returns the rewards, terminations and states."""
+    rewards, ends, states = [], [], []
+    for action in actions:
+        _, state, reward, terminated, _ = step_env(jax.random.key(0), state, action, params)
+        rewards.append(float(reward))
+        ends.append(bool(terminated))
+        states.append(state)
+    return rewards, ends, states
+
+
+def test_registration_and_spaces():
+    env, params = envs.make("Postman-v0")
+    assert isinstance(env, postman.Postman)
+    assert (params.grid_size, params.num_letters, params.max_steps) == (5, 3, 200)
+    assert params.max_steps_in_episode == 200
+    spec = envs.spec("Postman-v0")
+    assert spec.action_names == ("south", "north", "east", "west", "pickup", "dropoff")
+    assert spec.obs_dim == 17 and spec.feature_names[:7] == (
+        "row", "col", "letter0_status", "letter0_pickup_drow", "letter0_pickup_dcol",
+        "letter0_dest_drow", "letter0_dest_dcol",
+    )
+    assert spec.feature_names[-1] == "letter2_dest_dcol"
+    assert env.observation_space(params).shape == (17,)
+    assert env.action_space(params).n == 6
+
+
+def test_observation_layout():
+    state = _state((1, 2), [(0, 4), (3, 3)], [(4, 0), (1, 2)], status=[0, 1])
+    obs = ENV.get_obs(state)
+    assert obs.dtype == jnp.float32
+    np.testing.assert_array_equal(obs, [1, 2, 0, -1, 2, 3, -2, 1, 2, 1, 0, 0])
+
+
+def test_hand_written_episode_two_letters_delivered_together():
+    params = postman.EnvParams(num_letters=2)
+    state = _state((0, 0), [(0, 0), (1, 2)], [(0, 2), (0, 2)])
+    actions = [PICKUP, EAST, EAST, SOUTH, PICKUP, NORTH, DROPOFF]
+    rewards, ends, states = _run(state, actions, params)
+    assert rewards == [-1, -1, -1, -1, -1, -1, 40]
+    assert ends == [False] * 6 + [True]
+    assert [s.status.tolist() for s in states] == [
+        [1, 0], [1, 0], [1, 0], [1, 0], [1, 1], [1, 1], [2, 2]
+    ]
+    assert [s.pos.tolist() for s in states][:4] == [[0, 0], [0, 1], [0, 2], [1, 2]]
+    assert int(states[-1].time) == 7
+
+
+def test_hand_written_episode_with_mistakes():
+    params = postman.EnvParams(grid_size=3, num_letters=1)
+    state = _state((2, 2), [(1, 1)], [(0, 1)])
+    actions = [DROPOFF, PICKUP, NORTH, WEST, PICKUP, PICKUP, DROPOFF, NORTH, DROPOFF]
+    rewards, ends, _ = _run(state, actions, params)
+    # nothing carried, nothing here, move, move, picked, already carried, wrong cell, move, done
+    assert rewards == [-10, -10, -1, -1, -1, -10, -10, -1, 20]
+    assert ends == [False] * 8 + [True]
+
+
+def test_moves_are_clamped_at_the_edges():
+    params = postman.EnvParams()
+    corner = _state((0, 0), [(2, 2)] * 3, [(3, 3)] * 3)
+    for action in (NORTH, WEST):
+        _, state, reward, _, _ = step_env(jax.random.key(0), corner, action, params)
+        assert state.pos.tolist() == [0, 0] and float(reward) == -1
+    far = corner.replace(pos=jnp.array([4, 4]))
+    for action in (SOUTH, EAST):
+        _, state, reward, _, _ = step_env(jax.random.key(0), far, action, params)
+        assert state.pos.tolist() == [4, 4] and float(reward) == -1
+    moved = [step_env(jax.random.key(0), far, a, params)[1].pos.tolist() for a in (NORTH, WEST)]
+    assert moved == [[3, 4], [4, 3]]
+
+
+def test_two_letters_at_one_cell_are_picked_up_together_and_delivered_apart():
+    params = postman.EnvParams(num_letters=3)
+    state = _state((2, 2), [(2, 2), (2, 2), (0, 0)], [(2, 3), (2, 4), (1, 1)])
+    rewards, _, states = _run(state, [PICKUP, PICKUP, EAST, DROPOFF, EAST, DROPOFF], params)
+    assert rewards == [-1, -10, -1, 20, -1, 20]
+    assert states[0].status.tolist() == [1, 1, 0]
+    assert states[-1].status.tolist() == [2, 2, 0]
+
+
+def test_dropoff_at_destination_of_a_waiting_letter_fails():
+    params = postman.EnvParams(num_letters=1)
+    state = _state((1, 1), [(0, 0)], [(1, 1)])
+    rewards, ends, states = _run(state, [DROPOFF], params)
+    assert rewards == [-10] and ends == [False] and states[0].status.tolist() == [0]
+
+
+def test_truncation_and_auto_reset():
+    params = postman.EnvParams(num_letters=1, max_steps=3)
+    state = _state((0, 0), [(4, 4)], [(0, 1)])
+    for t in range(3):
+        key = jax.random.key(t)
+        obs, state, reward, terminated, truncated, info = step(key, state, SOUTH, params)
+        assert not bool(terminated) and bool(truncated) == (t == 2)
+    assert int(state.time) == 0 and state.status.tolist() == [0]
+    np.testing.assert_array_equal(info["final_observation"], [3, 0, 0, 1, 4, -3, 1])
+    np.testing.assert_array_equal(obs, ENV.get_obs(state))
+
+
+def test_termination_on_the_last_allowed_step_is_both():
+    params = postman.EnvParams(num_letters=1, max_steps=2)
+    state = _state((0, 0), [(0, 0)], [(0, 1)], status=[1])
+    _, _, reward, terminated, truncated, _ = step(jax.random.key(0), state, EAST, params)
+    assert not bool(terminated) and not bool(truncated)
+    state = state.replace(pos=jnp.array([0, 1]), time=jnp.int32(1))
+    _, _, reward, terminated, truncated, _ = step(jax.random.key(0), state, DROPOFF, params)
+    assert float(reward) == 20 and bool(terminated) and bool(truncated)
+
+
+def test_reset_distribution():
+    params = postman.EnvParams()
+    num = 50_000
+    obs, state = _reset_batch(jax.random.key(0), num, params)
+
+    def cells(rc):
+        return np.asarray(rc[..., 0] * 5 + rc[..., 1]).ravel()
+
+    pickup, dest, pos = cells(state.pickup), cells(state.dest), cells(state.pos)
+    assert np.all(pickup != dest) and np.all(np.asarray(state.status) == 0)
+    assert bool(jnp.all(ENV.observation_space(params).contains(obs)))
+    for cell, draws in ((pos, num), (dest, 3 * num)):
+        counts, expected = np.bincount(cell, minlength=25), draws / 25
+        assert np.all(np.abs(counts - expected) < 5 * np.sqrt(expected))
+    pairs = np.bincount(pickup * 25 + dest, minlength=625).reshape(25, 25)
+    expected = 3 * num / 600
+    off_diagonal = pairs[~np.eye(25, dtype=bool)]
+    assert np.all(np.abs(off_diagonal - expected) < 5 * np.sqrt(expected))
+
+
+def test_jit_vmap_thousands_of_envs():
+    env, params = envs.make("Postman-v0")
+    num_envs = 4096
+
+    @jax.jit
+    def run(key):
+        key_reset, key_run = jax.random.split(key)
+        _, state = _reset_batch(key_reset, num_envs, params)
+
+        def body(state, key):
+            key_act, key_step = jax.random.split(key)
+            action = jax.random.randint(key_act, (num_envs,), 0, 6)
+            obs, state, reward, terminated, truncated, _ = jax.vmap(
+                env.step, in_axes=(0, 0, 0, None)
+            )(jax.random.split(key_step, num_envs), state, action, params)
+            return state, (obs, reward, truncated)
+
+        return jax.lax.scan(body, state, jax.random.split(key_run, 250))[1]
+
+    obs, reward, truncated = run(jax.random.key(0))
+    assert obs.shape == (250, num_envs, 17)
+    assert bool(jnp.all(env.observation_space(params).contains(obs)))
+    assert set(np.unique(np.asarray(reward)).tolist()) <= {-10.0, -1.0, 20.0, 40.0, 60.0}
+    assert int(jnp.sum(truncated[199])) > 0 and not bool(jnp.any(truncated[:199]))
+
+
+def _shortest_plan_return(pos, pickup, dest, grid):
+    """Independent check: Dijkstra over (cell, statuses); cost = moves + pickups."""
+    letters = len(pickup)
+    start = (tuple(pos), (0,) * letters)
+    best = {start: 0}
+    queue = [(0, start)]
+    while queue:
+        cost, (cell, status) = heapq.heappop(queue)
+        if cost > best[(cell, status)]:
+            continue
+        if all(s == 2 for s in status):
+            return 20 * letters - cost
+        r, c = cell
+        options = [(((min(r + 1, grid - 1), c), status), 1), (((max(r - 1, 0), c), status), 1),
+                   (((r, min(c + 1, grid - 1)), status), 1), (((r, max(c - 1, 0)), status), 1)]
+        picked = tuple(1 if s == 0 and tuple(p) == cell else s for s, p in zip(status, pickup))
+        if picked != status:
+            options.append(((cell, picked), 1))
+        dropped = tuple(2 if s == 1 and tuple(d) == cell else s for s, d in zip(status, dest))
+        if dropped != status:
+            options.append(((cell, dropped), 0))
+        for nxt, edge in options:
+            if cost + edge < best.get(nxt, np.inf):
+                best[nxt] = cost + edge
+                heapq.heappush(queue, (cost + edge, nxt))
+    raise AssertionError("unreachable")
+
+
+def _values(states, params):
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    return np.asarray(postman.optimal_values(params, batch)).tolist()
+
+
+def test_optimal_values_by_hand():
+    params = postman.EnvParams(num_letters=1)
+    states = [
+        _state((0, 0), [(0, 0)], [(0, 1)]),  # pickup, east, dropoff: -1 - 1 + 20
+        _state((0, 0), [(2, 2)], [(4, 4)]),  # 4 moves, pickup, 4 moves, dropoff
+        _state((4, 4), [(4, 4)], [(0, 0)], status=[1]),  # carried already: 8 moves, dropoff
+        _state((1, 1), [(0, 0)], [(2, 2)], status=[2]),  # finished: nothing left to earn
+    ]
+    assert _values(states, params) == [18, 11, 12, 0]
+    two = postman.EnvParams(num_letters=2)
+    assert _values([_state((0, 0), [(1, 1)] * 2, [(1, 2)] * 2)], two) == [40 - 4]
+
+
+def test_optimal_values_respect_the_time_limit():
+    far = _state((0, 0), [(4, 4)], [(4, 3)])
+    # 5 steps: every step costs at least 1 and nothing can be picked up.
+    assert _values([far], postman.EnvParams(num_letters=1, max_steps=5)) == [-5]
+    # 10 steps: 8 moves and the pickup, one step short of the dropoff.
+    assert _values([far], postman.EnvParams(num_letters=1, max_steps=10)) == [-10]
+    assert _values([far], postman.EnvParams(num_letters=1, max_steps=11)) == [20 - 10]
+    # Time already spent counts against the limit.
+    assert _values([far.replace(time=jnp.int32(190))], postman.EnvParams(num_letters=1)) == [-10]
+
+
+def test_optimal_values_match_an_independent_search():
+    params = postman.EnvParams(grid_size=4, num_letters=3)
+    _, states = _reset_batch(jax.random.key(5), 12, params)
+    values = postman.optimal_values(params, states)
+    for i in range(12):
+        expected = _shortest_plan_return(
+            np.asarray(states.pos[i]).tolist(), np.asarray(states.pickup[i]).tolist(),
+            np.asarray(states.dest[i]).tolist(), params.grid_size,
+        )
+        assert float(values[i]) == expected
+
+
+def test_optimal_return_of_defaults():
+    params = envs.make("Postman-v0")[1]
+    value = postman.optimal_return(params, jax.random.key(0), num_layouts=200)
+    # Three letters bring 60; a plan needs a pickup and a few moves per letter.
+    assert 35 < value < 55
+    assert value == postman.optimal_return(params, jax.random.key(0), num_layouts=200)
