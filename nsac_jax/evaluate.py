@@ -1,0 +1,43 @@
+"""Greedy evaluation: the return of one episode in each of ``M`` parallel environments.
+
+Shared by NSAC and every baseline: a policy is ``greedy(obs [M, d]) -> actions [M]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from nsac_jax.rollout import env_step, reset_runner
+
+
+def episode_limit(env_params, default: int = 1000) -> int:
+    """The env's own step limit (``max_steps_in_episode``), else ``default``."""
+    limit = getattr(env_params, "max_steps_in_episode", None)
+    return int(limit) if limit is not None else default
+
+
+def evaluate(
+    key: jax.Array,
+    env,
+    env_params,
+    greedy: Callable[[jax.Array], jax.Array],
+    num_episodes: int,
+    max_steps: int,
+) -> jax.Array:
+    """Undiscounted return of the first episode of ``num_episodes`` envs, each run until it ends
+    (or for ``max_steps`` steps). -> [num_episodes]."""
+    reset_key, key = jax.random.split(key)
+    runner = reset_runner(reset_key, env, env_params, num_episodes)
+
+    def step(carry, step_key):
+        runner, total, active = carry
+        runner, reward, _, done, _ = env_step(step_key, env, env_params, runner, greedy(runner.obs))
+        total = total + jnp.where(active, reward, 0.0)
+        return (runner, total, active & ~done), None
+
+    init = (runner, jnp.zeros(num_episodes, jnp.float32), jnp.ones(num_episodes, bool))
+    (_, total, _), _ = jax.lax.scan(step, init, jax.random.split(key, max_steps))
+    return total
