@@ -1,0 +1,99 @@
+"""Training loop: determinism, shapes and finiteness on every built-in env, the actor gradient,
+learning on CartPole, warm-start hand-over."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from nsac_jax import boosting
+from nsac_jax.config import NSACConfig
+from nsac_jax.rules import empty_ensemble
+from nsac_jax.train import make_train, make_trainer, policy_gradient_loss
+
+TINY = dict(num_envs=4, rollout_steps=16, total_steps=4 * 16 * 3, num_rules=3, max_conditions=2,
+            critic_epochs=1, critic_minibatches=2, num_thresholds=4, newton_steps=2)
+
+
+def test_same_key_same_result_bit_for_bit():
+    train = jax.jit(make_train(NSACConfig(env="CartPole-v1", **TINY)))
+    a = train(jax.random.key(3))
+    b = train(jax.random.key(3))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x),
+                                      np.asarray(jax.random.key_data(y) if jnp.issubdtype(y.dtype, jax.dtypes.prng_key) else y))
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "Blackjack-v1", "Postman-v0", "HVAC-1Zone-v0"])
+def test_shapes_and_finite_on_builtin_envs(env_id):
+    config = NSACConfig(env=env_id, **TINY)
+    result = jax.jit(make_train(config))(jax.random.key(0))
+    spec = envs.spec(env_id)
+    assert result.ensemble.features.shape == (spec.num_actions, 3, 2)
+    assert result.metrics["env_steps"].shape == (config.num_updates,)
+    assert np.all(np.isfinite(np.asarray(result.ensemble.weights)))
+    for name in ("value_loss", "entropy", "actor_loss"):
+        assert np.all(np.isfinite(np.asarray(result.metrics[name]))), name
+    assert int(result.metrics["rules"][-1]) >= 1
+
+
+def test_actor_score_gradient_matches_jax_grad_of_written_out_loss():
+    rng = np.random.default_rng(0)
+    n, num_a = 50, 3
+    scores = jnp.asarray(rng.normal(size=(n, num_a)), jnp.float32)
+    actions = jnp.asarray(rng.integers(0, num_a, n))
+    adv = jnp.asarray(rng.normal(size=n), jnp.float32)
+    old = jax.nn.log_softmax(scores)
+    loss = policy_gradient_loss(kl_coef=0.0, entropy_coef=0.0)
+    grad = jax.vmap(jax.grad(loss))(scores, (actions, adv, old)) / n
+
+    def direct(f):
+        return -jnp.mean(adv * jax.nn.log_softmax(f)[jnp.arange(n), actions])
+
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(jax.grad(direct)(scores)), rtol=1e-5, atol=1e-7)
+    # the paper's closed form g_ia = -A_i (1[a = a_i] - pi(a|s_i)), per sample
+    probs = jax.nn.softmax(scores)
+    closed = -adv[:, None] * (jax.nn.one_hot(actions, num_a) - probs) / n
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(closed), rtol=1e-5, atol=1e-7)
+    ens = empty_ensemble(num_a, 4, 2)
+    x = jnp.asarray(rng.normal(size=(n, 2)), jnp.float32)
+    batch = boosting.Batch(x, (actions, adv, jax.nn.log_softmax(jnp.zeros((n, num_a)))), jnp.full(n, 1.0 / n), None)
+    g0 = boosting.score_gradient(ens, batch, loss)
+    closed0 = -adv[:, None] * (jax.nn.one_hot(actions, num_a) - 1.0 / num_a) / n
+    np.testing.assert_allclose(np.asarray(g0), np.asarray(closed0), rtol=1e-5, atol=1e-7)
+
+
+def test_cartpole_improves_over_uniform_policy():
+    config = NSACConfig(env="CartPole-v1", total_steps=40_000, num_rules=6)
+    result = jax.jit(make_train(config))(jax.random.key(1))
+    returns = np.asarray(result.metrics["return_mean"])
+    # the uniform policy averages about 22 on CartPole
+    assert np.nanmean(returns[-10:]) > 60, returns[-10:]
+
+
+def test_warm_start_hands_over_the_critic():
+    config = NSACConfig(env="CartPole-v1", warm_start_steps=4 * 16 * 4, **{k: v for k, v in TINY.items() if k != "total_steps"},
+                        total_steps=4 * 16 * 6)
+    trainer = make_trainer(config)
+    key = jax.random.key(0)
+    warm = jax.jit(trainer.init)(key)
+    cold = jax.jit(make_trainer(NSACConfig(env="CartPole-v1", **TINY)).init)(key)
+    changed = [not np.allclose(a, b) for a, b in zip(jax.tree.leaves(warm.critic_params), jax.tree.leaves(cold.critic_params))]
+    assert any(changed), "warm start did not train the critic"
+    assert not bool(jnp.any(warm.ensemble.rule_mask)), "the rule actor must start empty"
+    first, _ = jax.jit(trainer.update)(warm)
+    assert int(first.update) == 1 and int(warm.update) == 0
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="num_rules"):
+        make_trainer(NSACConfig(num_rules=0))
+    with pytest.raises(ValueError, match="max_conditions"):
+        make_trainer(NSACConfig(env="MountainCar-v0", max_conditions=99))
+    with pytest.raises(ValueError, match="gamma"):
+        make_trainer(NSACConfig(gamma=1.5))
+    with pytest.raises(ValueError, match="env"):
+        make_trainer(NSACConfig(env="NoSuchEnv-v0"))
+    with pytest.raises(ValueError, match="unknown key"):
+        NSACConfig.from_dict({"num_rulez": 3})
