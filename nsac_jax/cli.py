@@ -25,9 +25,9 @@ def _positive(name):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
         if value < 1:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 1, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
         return value
 
     return parse
@@ -38,16 +38,16 @@ def _non_negative(name):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 0, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
         if value < 0:
-            raise argparse.ArgumentTypeError(f"{name}: expected an integer >= 0, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
         return value
 
     return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from nsac_jax.train_cli import ALGOS
+    from nsac_jax.algos import ALGOS
 
     p = _Parser(prog="nsac", description="Neural+Symbolic Actor-Critic: rule-ensemble policies in JAX.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)

@@ -1,15 +1,24 @@
 """Export a ``RulePolicy`` as one standalone Python module (standard library only).
 
-The module compares the state rounded to float32 (``struct``) with float32 thresholds written
-as exact decimals, and sums the fired weights in float64, so its ``act`` agrees with the JAX
-policy on every state.
+The module reproduces the policy's pinned-down arithmetic (see ``policy``): the state is rounded
+to float32 (``struct``), weights and thresholds are the policy's float32 values (written as the
+shortest decimals that read back as them, and rounded to float32 on import), and each logit is
+the float32 sum of the fired weights in stored rule order. Its ``logits`` and ``act`` are
+therefore bit-identical to ``RulePolicy.logits``/``act``, numpy and jitted alike.
 """
 
 from __future__ import annotations
 
-from nsac_jax.policy import RulePolicy
+from nsac_jax.policy import RulePolicy, producer
+from nsac_jax.rule_text import canonical_rules, format_number, format_rule
 
-TEMPLATE = '''"""Rule policy for {env}, exported by {producer}. Standard library only."""
+TEMPLATE = '''"""Rule policy for {env}, exported by {producer}. Standard library only.
+
+logit(a) = sum of the weights of action a's rules whose conditions all hold; act() is the
+arg-max (lowest index on ties). The rules, simplified and largest weight first:
+
+{text}
+"""
 
 import math
 import struct
@@ -17,17 +26,25 @@ import struct
 FEATURES = {features!r}
 ACTIONS = {actions!r}
 
-# RULES[a] = list of (weight, [(feature_index, op, threshold), ...]); a rule holds when every
-# condition holds; logit of action a = sum of the weights of its rules that hold.
-RULES = {rules}
-
 
 def _f32(v):
-    return struct.unpack("f", struct.pack("f", float(v)))[0]
+    """v rounded to float32 (infinite beyond its range), as a Python float."""
+    try:
+        return struct.unpack("f", struct.pack("f", float(v)))[0]
+    except OverflowError:
+        return math.copysign(math.inf, v)
+
+
+# RULES[a] = list of (weight, [(feature_index, op, threshold), ...]), in stored order; a rule
+# holds when every condition holds (an empty list always holds).
+RULES = [
+    [(_f32(w), [(i, op, _f32(t)) for i, op, t in conds]) for w, conds in rules]
+    for rules in {rules}
+]
 
 
 def logits(obs):
-    """Logit of every action for one state (a sequence of {num_features} numbers)."""
+    """Logit of every action (a list of floats) for one state (a sequence of {num_features} numbers)."""
     if len(obs) != len(FEATURES):
         raise ValueError("obs: expected %d values (%s), got %d" % (len(FEATURES), ", ".join(FEATURES), len(obs)))
     x = [_f32(v) for v in obs]
@@ -36,7 +53,7 @@ def logits(obs):
         total = 0.0
         for weight, conditions in rules:
             if all((x[i] <= t) if op == "<=" else (x[i] >= t) for i, op, t in conditions):
-                total += weight
+                total = _f32(total + weight)
         out.append(total)
     return out
 
@@ -48,6 +65,7 @@ def act(obs):
 
 
 def probabilities(obs):
+    """Softmax of the logits."""
     z = logits(obs)
     m = max(z)
     e = [math.exp(v - m) for v in z]
@@ -57,23 +75,21 @@ def probabilities(obs):
 
 
 def export_python(policy: RulePolicy) -> str:
-    """Source text of the standalone module."""
-    import numpy as np
-
-    def f32(v):
-        return repr(float(np.float32(v)))
-
+    """Source text of the standalone module for ``policy``."""
     lines = ["["]
     for rules in policy.actions:
-        lines.append("    [")
+        lines.append("        [")
         for r in rules:
-            conds = ", ".join(f"({c.feature}, {c.op!r}, {f32(c.threshold)})" for c in r.conditions)
-            lines.append(f"        ({f32(r.weight)}, [{conds}]),")
-        lines.append("    ],")
-    lines.append("]")
-    from nsac_jax.policy import _producer
-
+            conds = ", ".join(f"({c.feature}, {c.op!r}, {format_number(c.threshold)})" for c in r.conditions)
+            lines.append(f"            ({format_number(r.weight)}, [{conds}]),")
+        lines.append("        ],")
+    lines.append("    ]")
+    text = []
+    for name, rules in zip(policy.action_names, policy.actions):
+        text.append(f"{name}:")
+        text.extend("    " + format_rule(r, policy.feature_names) for r in canonical_rules(rules))
     return TEMPLATE.format(
-        env=policy.env, producer=_producer(), features=list(policy.feature_names),
-        actions=list(policy.action_names), rules="\n".join(lines), num_features=len(policy.feature_names),
+        env=policy.env, producer=producer(), text="\n".join(text).replace("\\", "\\\\").replace('"""', '\\"\\"\\"'),
+        features=list(policy.feature_names), actions=list(policy.action_names), rules="\n".join(lines),
+        num_features=len(policy.feature_names),
     )

@@ -38,9 +38,10 @@ def orthonormal_basis(outputs: jax.Array, mask: jax.Array, weight: jax.Array) ->
     """Orthonormal basis of the used columns of ``outputs`` by Gram-Schmidt, twice.
 
     outputs [n, K]; mask [K] bool; weight [n] (0 drops a sample) -> B [n, K], columns of unused
-    or linearly dependent rules are 0.
+    or linearly dependent rules are 0. Only whether a weight is positive matters: the basis spans
+    the 0/1 rule outputs on the kept samples, as ``||q_perp||^2 = |q| - ||B^T q||^2`` requires.
     """
-    q = outputs * weight[:, None]
+    q = outputs * (weight > 0).astype(outputs.dtype)[:, None]
 
     def add_column(basis, k):
         v = q[:, k]

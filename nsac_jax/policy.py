@@ -4,7 +4,11 @@
 logit of action a = sum of the weights of its rules whose conditions all hold (a rule with no
 conditions always holds; conditions compare the state cast to float32 with float32 thresholds);
 the greedy action is the arg-max logit (lowest index on ties); the stochastic policy is the softmax.
-Single states are evaluated in plain numpy; batches by the jitted tensor code in ``rules``.
+
+The arithmetic is pinned down so that every evaluator agrees bit for bit: weights and thresholds
+are float32, and an action's logit is the float32 sum of its fired weights added one at a time in
+stored rule order, starting from 0. Single states are evaluated in plain numpy, batches by a
+jitted scan over rule slots, and the exported standard-library module (``export``) does the same.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ import numpy as np
 
 from nsac_jax import rules as rules_lib
 from nsac_jax.files import write_text_atomic
-from nsac_jax.rule_text import Condition, Rule, ensemble_rules, format_number
+from nsac_jax.rule_text import (Condition, Rule, canonical_rules, ensemble_rules, format_conditions, format_number,
+                                format_rule, format_weight, round_thresholds, simplify)
 
 FORMAT = "nsac-policy/1"
 
@@ -30,7 +35,8 @@ class PolicyFormatError(ValueError):
     """A policy file or mapping that is not a valid ``nsac-policy/1`` policy."""
 
 
-def _producer() -> str:
+def producer() -> str:
+    """``nsac_jax <version>``, the ``producer`` field of written policy files."""
     from nsac_jax import __version__
 
     return f"nsac_jax {__version__}"
@@ -47,7 +53,7 @@ class RulePolicy:
         self.env = env
         self.feature_names = tuple(feature_names)
         self.action_names = tuple(action_names)
-        self.actions = [list(a) for a in actions]
+        self.actions = [[_as_float32(r) for r in a] for a in actions]
         self.ensemble = _to_ensemble(self.actions)
 
     # ----- construction -------------------------------------------------------------------
@@ -82,16 +88,20 @@ class RulePolicy:
         return x.astype(np.float32), single
 
     def logits(self, obs) -> np.ndarray:
-        """Logits for one state [d] -> [A] (numpy) or a batch [N, d] -> [N, A] (jitted)."""
+        """Logits (float32) for one state [d] -> [A] (numpy) or a batch [N, d] -> [N, A] (jitted)."""
         x, single = self._states(obs)
         if single:
-            return np.array(
-                [sum((r.weight for r in rules if r.holds(x)[0]), 0.0) for rules in self.actions], np.float64
-            )
-        return np.asarray(_batch_logits(self.ensemble, jnp.asarray(x)))
+            out = np.zeros(len(self.actions), np.float32)
+            for a, rules in enumerate(self.actions):
+                for r in rules:
+                    if r.holds(x)[0]:
+                        out[a] = out[a] + np.float32(r.weight)
+            return out
+        return np.asarray(batch_logits(self.ensemble, jnp.asarray(x)))
 
     def probabilities(self, obs) -> np.ndarray:
-        z = self.logits(obs)
+        """Softmax of the logits (float64): [d] -> [A] or [N, d] -> [N, A]."""
+        z = self.logits(obs).astype(np.float64)
         z = z - z.max(axis=-1, keepdims=True)
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
@@ -102,14 +112,19 @@ class RulePolicy:
         return int(a) if np.ndim(a) == 0 else a.astype(np.int64)
 
     def sample(self, obs, rng: np.random.Generator | None = None):
-        """An action drawn from the softmax policy (numpy ``rng``)."""
+        """An action drawn from the softmax policy (numpy ``rng``): int for [d], int array [N] for [N, d]."""
         rng = rng if rng is not None else np.random.default_rng()
         p = np.atleast_2d(self.probabilities(obs))
-        draws = np.array([rng.choice(len(row), p=row) for row in p])
+        u = rng.random((p.shape[0], 1))
+        draws = np.minimum((np.cumsum(p, axis=-1) < u).sum(axis=-1), p.shape[1] - 1).astype(np.int64)
         return int(draws[0]) if np.ndim(obs) == 1 else draws
 
     def explain(self, obs) -> dict[str, Any]:
-        """Which rules fire for one state [d], their contributions, logits, probabilities, action."""
+        """Which rules fire for one state [d], their contributions, logits, probabilities, action.
+
+        ``fired`` lists the fired rules in stored order as ``{"action": name, "weight", "rule":
+        [conditions as in the policy file]}``; the weights of one action sum to its logit.
+        """
         x, single = self._states(obs)
         if not single:
             raise ValueError("obs: explain takes one state [d]")
@@ -117,23 +132,105 @@ class RulePolicy:
         for a, rules in enumerate(self.actions):
             for r in rules:
                 if r.holds(x)[0]:
-                    fired.append({"action": self.action_names[a], "weight": r.weight, "rule": _conditions_json(r, self.feature_names)})
+                    fired.append({"action": self.action_names[a], "weight": _float32_json(r.weight),
+                                  "rule": _conditions_json(r, self.feature_names)})
         logits = self.logits(obs)
         action = int(np.argmax(logits))
         return {
             "state": [float(v) for v in np.asarray(obs, np.float64)],
-            "logits": [float(v) for v in logits],
+            "logits": [_float32_json(v) for v in logits],
             "probabilities": [float(v) for v in self.probabilities(obs)],
             "action": action,
             "action_name": self.action_names[action],
             "fired": fired,
         }
 
-    def complexity(self) -> dict[str, int]:
-        """Rules, conditions, parameters (one per weight and one per threshold)."""
-        rules = sum(len(a) for a in self.actions)
-        conditions = sum(len(r.conditions) for a in self.actions for r in a)
+    def describe(self, obs) -> str:
+        """The decision for one state [d] in words: every action's fired rules (simplified, with
+        the state's values), its total (= its logit) and probability, the chosen action, its
+        margin, and the fired rules without which the choice would change."""
+        info = self.explain(obs)
+        names, state = self.action_names, info["state"]
+        logits = np.asarray(info["logits"], np.float32)
+        lines = ["In this state (" + ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.feature_names, state))
+                 + f"), {len(info['fired'])} of {sum(len(a) for a in self.actions)} rules fire."]
+        by_action = [[f for f in info["fired"] if f["action"] == name] for name in names]
+        order = sorted(range(len(names)), key=lambda a: (-logits[a], a))
+        for a in order:
+            fired, prob = by_action[a], info["probabilities"][a]
+            if not fired:
+                lines.append(f"  {names[a]}: no rule fires, so its logit is 0 and its probability {prob:.3f}.")
+                continue
+            count = "1 rule fires" if len(fired) == 1 else f"{len(fired)} rules fire"
+            lines.append(f"  {names[a]}: {count}:")
+            for f in fired:
+                lines.append(f"      {format_weight(f['weight'])}  because {_because(f['rule'], state, self.feature_names)}")
+            lines.append(f"    so its logit is {format_weight(logits[a])} and its probability {prob:.3f}.")
+        best = order[0]
+        if len(names) > 1:
+            second = order[1]
+            if logits[second] == logits[best]:
+                tied = [names[a] for a in order if logits[a] == logits[best]]
+                lines.append(f"{' and '.join(tied)} tie at {format_weight(logits[best])}; ties go to the lowest "
+                             f"action index, so the policy chooses {names[best]}.")
+            else:
+                lines.append(f"The policy chooses {names[best]}: its logit {format_weight(logits[best])} is "
+                             f"{float(logits[best]) - float(logits[second]):.4f} above the next best, "
+                             f"{names[second]} ({format_weight(logits[second])}).")
+            deciding = []
+            for f in info["fired"]:
+                a = names.index(f["action"])
+                without = logits.astype(np.float64).copy()
+                without[a] -= f["weight"]
+                changed = int(np.argmax(without))
+                if changed != best:
+                    deciding.append(f"without \"{_because(f['rule'], None, self.feature_names)}\" ({format_weight(f['weight'])} "
+                                    f"for {f['action']}) the choice would be {names[changed]}")
+            if deciding:
+                lines.append("Deciding rules: " + "; ".join(deciding) + ".")
+            elif info["fired"]:
+                lines.append("No single fired rule decides it: removing any one leaves the choice unchanged.")
+        return "\n".join(lines)
+
+    def complexity(self, raw: bool = False) -> dict[str, int]:
+        """Rules, conditions and parameters (one per weight and one per threshold, as the paper
+        counts) of the canonical form ``nsac rules`` prints (``canonical_rules``: the same
+        function), or of the stored rules with ``raw=True``."""
+        actions = self.actions if raw else [canonical_rules(a) for a in self.actions]
+        rules = sum(len(a) for a in actions)
+        conditions = sum(len(r.conditions) for a in actions for r in a)
         return {"rules": rules, "conditions": conditions, "parameters": rules + conditions}
+
+    def rules_text(self, raw: bool = False, states: np.ndarray | None = None, sample: str = "") -> str:
+        """What ``nsac rules`` prints: complexity, then every action's rules, canonical (largest
+        |weight| first) or with ``raw`` exactly as stored. With ``states`` [N, d] (described by
+        ``sample``) thresholds are rounded by ``round_thresholds`` so that no condition, hence no
+        logit or action, changes on those states; without, they print at full float32 precision."""
+        c, stored = self.complexity(), self.complexity(raw=True)
+        lines = [f"{self.env} policy: {c['rules']} rules, {c['conditions']} conditions, {c['parameters']} parameters"
+                 + ("" if c == stored or raw else f" (stored: {stored['rules']} rules, {stored['conditions']} conditions, "
+                    f"{stored['parameters']} parameters)")]
+        lines.append("logit(action) = sum of the weights of the action's rules that hold; the greedy action has the "
+                     "highest logit (lowest index on ties), the stochastic policy is the softmax.")
+        if raw:
+            lines.append("rules exactly as stored (full float32 precision, stored order).")
+        elif states is None:
+            lines.append("thresholds at full float32 precision (give a state sample to round them).")
+        else:
+            lines.append(f"thresholds rounded as far as no condition changes on {len(states)} states{sample}.")
+        for name, rules in zip(self.action_names, self.actions):
+            shown = rules if raw else canonical_rules(rules)
+            if states is not None and not raw:
+                shown = round_thresholds(shown, states)
+            lines.append(f"\n{name} ({len(shown)} rules):")
+            lines.extend("  " + format_rule(r, self.feature_names) for r in shown)
+            if not shown:
+                lines.append("  (none: logit always 0)")
+        return "\n".join(lines)
+
+    def canonical(self) -> RulePolicy:
+        """The same policy with every action's rules in canonical form (``canonical_rules``)."""
+        return RulePolicy(self.env, self.feature_names, self.action_names, [canonical_rules(a) for a in self.actions])
 
     # ----- files ---------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -146,7 +243,7 @@ class RulePolicy:
                 {"name": name, "rules": [{"weight": _float32_json(r.weight), "conditions": _conditions_json(r, self.feature_names)} for r in rules]}
                 for name, rules in zip(self.action_names, self.actions)
             ],
-            "producer": _producer(),
+            "producer": producer(),
         }
 
     def to_json(self) -> str:
@@ -173,6 +270,23 @@ class RulePolicy:
         return _parse_policy(data)
 
 
+def _because(conditions: list[dict[str, Any]], state: Sequence[float] | None, feature_names: Sequence[str]) -> str:
+    """A fired rule's simplified conditions as text, each feature followed by its value in ``state``."""
+    rule = simplify(Rule(0.0, tuple(Condition(c["index"], c["op"], c["threshold"]) for c in conditions)))
+    if not rule.conditions:
+        return "it always holds"
+    names = list(feature_names)
+    if state is not None:
+        names = [f"{n} ({v:.6g})" for n, v in zip(feature_names, state)]
+    return format_conditions(rule.conditions, names)
+
+
+def _as_float32(rule: Rule) -> Rule:
+    """The rule with its weight and thresholds rounded to float32 (kept as exact Python floats)."""
+    return Rule(float(np.float32(rule.weight)),
+                tuple(Condition(c.feature, c.op, float(np.float32(c.threshold))) for c in rule.conditions))
+
+
 def _float32_json(value: float) -> float:
     """The shortest decimal that reads back as the same float32."""
     return float(format_number(value))
@@ -186,8 +300,13 @@ def _conditions_json(rule: Rule, feature_names: Sequence[str]) -> list[dict[str,
 
 
 @jax.jit
-def _batch_logits(ensemble, x):
-    return rules_lib.logits(ensemble, x)
+def batch_logits(ensemble: rules_lib.RuleEnsemble, x: jax.Array) -> jax.Array:
+    """Logits x [N, d] -> [N, A]: fired weights added one rule slot at a time in float32 (a scan
+    over the K slots, so the order is fixed and matches the numpy and exported evaluation)."""
+    contributions = jnp.where(rules_lib.rule_outputs(ensemble, x) > 0, ensemble.weights, 0.0)  # [N, A, K]
+    total, _ = jax.lax.scan(lambda acc, c: (acc + c, None), jnp.zeros(contributions.shape[:2], jnp.float32),
+                            jnp.moveaxis(contributions, -1, 0))
+    return total
 
 
 def _to_ensemble(actions: Sequence[Sequence[Rule]]) -> rules_lib.RuleEnsemble:
@@ -212,8 +331,13 @@ def _expect(cond: bool, message: str) -> None:
         raise PolicyFormatError(f"policy: {message}")
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    """A JSON number (not a bool) that is finite in float32."""
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and abs(value) <= _FLOAT32_MAX)
 
 
 def _parse_policy(data: Any) -> RulePolicy:
@@ -238,7 +362,7 @@ def _parse_policy(data: Any) -> RulePolicy:
         for k, rule in enumerate(action["rules"]):
             rw = f"{where}.rules[{k}]"
             _expect(isinstance(rule, dict), f"{rw}: expected an object")
-            _expect(_finite_number(rule.get("weight")), f"{rw}.weight: expected a finite number, got {rule.get('weight')!r}")
+            _expect(_finite_number(rule.get("weight")), f"{rw}.weight: expected a finite (float32) number, got {rule.get('weight')!r}")
             _expect(isinstance(rule.get("conditions"), list), f"{rw}.conditions: expected a list")
             conditions = []
             for c, cond in enumerate(rule["conditions"]):
@@ -249,7 +373,7 @@ def _parse_policy(data: Any) -> RulePolicy:
                         f"{cw}.index: expected an integer in [0, {len(features) - 1}], got {index!r}")
                 _expect(cond.get("feature") == features[index], f"{cw}.feature: expected {features[index]!r} (feature_names[{index}]), got {cond.get('feature')!r}")
                 _expect(cond.get("op") in ("<=", ">="), f"{cw}.op: expected '<=' or '>=', got {cond.get('op')!r}")
-                _expect(_finite_number(cond.get("threshold")), f"{cw}.threshold: expected a finite number, got {cond.get('threshold')!r}")
+                _expect(_finite_number(cond.get("threshold")), f"{cw}.threshold: expected a finite (float32) number, got {cond.get('threshold')!r}")
                 conditions.append(Condition(index, cond["op"], float(cond["threshold"])))
             rules.append(Rule(float(rule["weight"]), tuple(conditions)))
         parsed.append(rules)

@@ -41,11 +41,14 @@ def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -
     lo = jnp.floor(pos).astype(jnp.int32)
     hi = jnp.minimum(lo + 1, jnp.maximum(n_valid - 1, 0))
     frac = pos - lo.astype(column.dtype)
-    return ordered[lo] + frac * (ordered[hi] - ordered[lo])
+    below, above = ordered[lo], ordered[hi]
+    diff = above - below  # numpy's lerp, bit for bit: from the nearer end
+    return jnp.where(frac >= 0.5, above - diff * (1 - frac), below + diff * frac)
 
 
 def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    levels = jnp.arange(1, QCUT_BINS + 1, dtype=column.dtype) / QCUT_BINS
+    # np.linspace(0, 1, QCUT_BINS + 1)[1:] exactly (0.6000000000000001, not 0.6, in float64)
+    levels = (jnp.arange(1, QCUT_BINS + 1, dtype=column.dtype) * (1.0 / QCUT_BINS)).at[-1].set(1.0)
     edges = _masked_quantiles(column, weight, levels)
     big = jnp.finfo(column.dtype).max
     valid_values = jnp.where(weight > 0, column, big)

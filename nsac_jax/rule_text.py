@@ -1,14 +1,23 @@
-"""Host-side rules: read them out of padded tensors, simplify them exactly, print them.
+"""Host-side rules: read them out of padded tensors, simplify them exactly, round their
+thresholds safely, print them.
 
 A ``Rule`` is a weight and a conjunction of ``Condition``s (``x[feature] <= t`` or
-``x[feature] >= t``); an empty conjunction always holds. ``simplify`` merges conditions on one
-feature into a single interval (the tightest bound of each direction) and sorts by feature: it
-never changes which states a rule holds for.
+``x[feature] >= t``, compared in float32); an empty conjunction always holds.
+
+* ``simplify`` merges the conditions on one feature into a single interval (the tightest bound of
+  each direction) and sorts them by feature: it never changes which states a rule holds for.
+* ``canonical_rules`` is what ``nsac rules`` prints: every rule simplified, rules that can never
+  hold dropped, rules with the same conditions merged (weights added), zero weights dropped,
+  sorted by decreasing |weight|. It computes the same logits as the stored rules (up to float
+  rounding of the merged weights).
+* ``round_thresholds`` replaces each threshold by the shortest decimal that keeps the truth of its
+  condition on every state of a sample, so no rule output, logit or action changes on it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -77,11 +86,81 @@ def simplify(rule: Rule) -> Rule:
     return Rule(rule.weight, tuple(conditions))
 
 
+def never_holds(rule: Rule) -> bool:
+    """True when some feature must be >= a and <= b with a > b (in float32): no state fires it."""
+    simple = simplify(rule)
+    lower = {c.feature: np.float32(c.threshold) for c in simple.conditions if c.op == ">="}
+    return any(c.op == "<=" and c.feature in lower and lower[c.feature] > np.float32(c.threshold)
+               for c in simple.conditions)
+
+
+def canonical_rules(rules: Sequence[Rule]) -> list[Rule]:
+    """One action's rules in canonical form (see the module docstring), largest |weight| first."""
+    merged: dict[tuple[Condition, ...], float] = {}
+    for rule in rules:
+        if never_holds(rule):
+            continue
+        simple = simplify(rule)
+        merged[simple.conditions] = merged.get(simple.conditions, 0.0) + rule.weight
+    out = [Rule(float(np.float32(w)), conds) for conds, w in merged.items() if np.float32(w) != 0]
+    return sorted(out, key=lambda r: (-abs(r.weight), len(r.conditions)))
+
+
+def _shortest_in(t: np.float32, ok, span: float) -> float:
+    """The decimal with the fewest significant digits whose float32 passes ``ok``, closest to
+    ``t`` among those; ``t`` itself when none is shorter. ``span`` bounds the search's scale."""
+    top = math.floor(math.log10(max(span, abs(float(t)), 1e-30))) + 1
+    finest = np.spacing(np.abs(t)) if t != 0 else np.float32(1e-38)
+    for e in range(top, -46, -1):
+        if 10.0**e < finest:
+            break
+        q = 10.0**e
+        m = round(float(t) / q)
+        for cand_m in sorted({m - 1, m, m + 1}, key=lambda v: abs(v * q - float(t))):
+            cand = float(f"{cand_m}e{e}")
+            if ok(np.float32(cand)):
+                return cand
+    return float(t)
+
+
+def round_threshold(condition: Condition, values: np.ndarray) -> Condition:
+    """``condition`` with the shortest threshold that keeps its truth on every value of its
+    feature in ``values`` [N] (float32). The threshold only moves towards observed values, up to
+    the nearest one; with no sample on either side it stays exact."""
+    v = np.asarray(values, np.float32)
+    t = np.float32(condition.threshold)
+    if condition.op == "<=":  # holds iff v <= t: keep lo <= t' < hi
+        held, not_held = v[v <= t], v[v > t]
+        lo = held.max() if held.size else t
+        hi = not_held.min() if not_held.size else np.nextafter(t, np.float32(np.inf))
+        ok = lambda c: bool(lo <= c < hi)  # noqa: E731
+    else:  # holds iff v >= t: keep lo < t' <= hi
+        not_held, held = v[v < t], v[v >= t]
+        lo = not_held.max() if not_held.size else np.nextafter(t, np.float32(-np.inf))
+        hi = held.min() if held.size else t
+        ok = lambda c: bool(lo < c <= hi)  # noqa: E731
+    if not (held.size and not_held.size):
+        return condition
+    return Condition(condition.feature, condition.op, _shortest_in(t, ok, float(hi - lo)))
+
+
+def round_thresholds(rules: Sequence[Rule], states: np.ndarray) -> list[Rule]:
+    """Every threshold rounded by ``round_threshold`` on ``states`` [N, d]: each rule holds on
+    exactly the same sample states as before."""
+    x = np.asarray(states, np.float32)
+    return [Rule(r.weight, tuple(round_threshold(c, x[:, c.feature]) for c in r.conditions)) for r in rules]
+
+
 def format_number(value: float, digits: int | None = None) -> str:
     """Shortest text that reads back as the same float32, or ``digits`` significant digits."""
     if digits is None:
         return np.format_float_positional(np.float32(value), unique=True, trim="-")
     return f"{value:.{digits}g}"
+
+
+def format_weight(weight: float) -> str:
+    """``+4.5606``: four decimals, or three significant digits for weights below 0.001."""
+    return f"{weight:+.4f}" if weight == 0 or abs(weight) >= 1e-3 else f"{weight:+.3g}"
 
 
 def format_conditions(
@@ -109,4 +188,4 @@ def format_conditions(
 
 def format_rule(rule: Rule, feature_names: Sequence[str], digits: int | None = None) -> str:
     """``+4.5606 if x3 >= 0.59 & x0 <= 0.4``."""
-    return f"{rule.weight:+.4f} if {format_conditions(rule.conditions, feature_names, digits)}"
+    return f"{format_weight(rule.weight)} if {format_conditions(rule.conditions, feature_names, digits)}"

@@ -25,7 +25,7 @@ from nsac_jax import boosting, propositions
 from nsac_jax.config import NSACConfig
 from nsac_jax.critic import MLP, fit_minibatches, value_loss
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
-from nsac_jax.rules import RuleEnsemble, empty_ensemble, log_probs, sample_actions
+from nsac_jax.rules import RuleEnsemble, empty_ensemble, greedy_actions, log_probs, sample_actions
 from nsac_jax.warm_start import warm_start
 
 
@@ -162,6 +162,16 @@ class Trainer:
     def run(self, state: TrainState, num_updates: int):
         """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""
         return jax.lax.scan(self.update, state, None, length=num_updates)
+
+    def greedy(self, state: TrainState, obs: jax.Array) -> jax.Array:
+        """Greedy actions of the trained policy: obs [M, d] -> [M]."""
+        return greedy_actions(state.ensemble, obs)
+
+    def policy_json(self, state: TrainState, spec) -> dict:
+        """The ``nsac-policy/1`` file of one seed's state."""
+        from nsac_jax.policy import RulePolicy
+
+        return RulePolicy.from_ensemble(state.ensemble, spec).to_dict()
 
     def result(self, state: TrainState, metrics) -> TrainResult:
         return TrainResult(state.ensemble, state.critic_params, state, metrics)

@@ -4,11 +4,13 @@ progress lines, evaluate greedily, and write the contract's output files atomica
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 import sys
 import time
 import tomllib
+import warnings
 from pathlib import Path
 
 import jax
@@ -16,16 +18,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from nsac_jax.algos import ALGOS
 from nsac_jax.cli import UsageError
-from nsac_jax.config import NSACConfig
 from nsac_jax.evaluate import episode_limit, evaluate
 from nsac_jax.files import write_bytes_atomic, write_json_atomic, write_text_atomic
 from nsac_jax.policy import RulePolicy
 from nsac_jax.presets import preset
 from nsac_jax.rules import greedy_actions
-from nsac_jax.train import make_trainer
 
-ALGOS = ("nsac",)
 FLAG_FIELDS = {
     "total_steps": "total_steps", "rules": "num_rules", "max_conditions": "max_conditions",
     "num_envs": "num_envs", "rollout_steps": "rollout_steps", "warm_start_steps": "warm_start_steps",
@@ -39,11 +39,15 @@ def seed_keys(base_seed: int, num_seeds: int) -> jax.Array:
     return jnp.stack([jax.random.fold_in(base, i) for i in range(num_seeds)])
 
 
-def resolve_config(args) -> NSACConfig:
-    """Preset of the env, then the TOML file, then the flags; validated (UsageError on bad input)."""
+def resolve_config(args):
+    """Preset of the env, then the TOML file, then the flags, into the ``--algo``'s config class;
+    validated (UsageError on bad input)."""
+    if args.algo not in ALGOS:
+        raise UsageError(f"--algo: unknown learner {args.algo!r}; available: {', '.join(ALGOS)}")
+    config_cls = ALGOS[args.algo].config_cls
     if args.env not in envs.list_envs() and not args.env.startswith("sinergym:"):
         raise UsageError(f"--env: unknown environment {args.env!r}; valid ids: {', '.join(envs.list_envs())}")
-    values = {"env": args.env, **preset(args.env)}
+    values = {"env": args.env, **(preset(args.env) if args.algo == "nsac" else {})}
     if args.config:
         try:
             with open(args.config, "rb") as f:
@@ -52,11 +56,14 @@ def resolve_config(args) -> NSACConfig:
             raise UsageError(f"--config: cannot read {args.config}: {e.strerror}") from None
         except tomllib.TOMLDecodeError as e:
             raise UsageError(f"--config: {args.config} is not valid TOML ({e})") from None
+    known = {f.name for f in dataclasses.fields(config_cls)}
     for flag, field in FLAG_FIELDS.items():
         if getattr(args, flag) is not None:
+            if field not in known:
+                raise UsageError(f"--{flag.replace('_', '-')}: not a setting of --algo {args.algo}")
             values[field] = getattr(args, flag)
     try:
-        config = NSACConfig.from_dict(values)
+        config = config_cls.from_dict(values)
         config.validate(envs.spec(config.env).obs_dim)
     except ValueError as e:
         raise UsageError(f"nsac train: {e}") from None
@@ -77,10 +84,10 @@ def _fmt_return(values: np.ndarray) -> str:
     return f"{finite.mean():9.2f}" if finite.size else "      n/a"
 
 
-def run_training(config: NSACConfig, num_seeds: int, base_seed: int, log=print):
-    """Train ``num_seeds`` seeds vmapped in compiled chunks. -> (final state, metrics dict of
-    [seeds, updates] numpy arrays, compile_seconds, train_seconds)."""
-    trainer = make_trainer(config)
+def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = "nsac"):
+    """Train ``num_seeds`` seeds vmapped in compiled chunks. -> (trainer, final state, metrics
+    dict of [seeds, updates] numpy arrays, compile_seconds, train_seconds)."""
+    trainer = ALGOS[algo].make_trainer(config)
     keys = seed_keys(base_seed, num_seeds)
     chunk = _chunk_size(config.num_updates)
     t0 = time.perf_counter()
@@ -101,22 +108,24 @@ def run_training(config: NSACConfig, num_seeds: int, base_seed: int, log=print):
         elapsed = time.perf_counter() - t_start
         steps = int(metrics["env_steps"][0, -1])
         rate = num_seeds * (done * config.steps_per_update) / max(elapsed, 1e-9)
+        rules = f"  rules {int(metrics['rules'][:, -1].mean()):3d}" if "rules" in metrics else ""
         log(f"update {done:6d}/{config.num_updates}  env steps {steps:9d}  return {_fmt_return(metrics['return_mean'][:, -1])}"
-            f"  rules {int(metrics['rules'][:, -1].mean()):3d}  {rate:9.0f} steps/s")
+            f"{rules}  {rate:9.0f} steps/s")
     train_seconds = time.perf_counter() - t_start
     merged = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
     return trainer, state, merged, compile_seconds, train_seconds
 
 
-def evaluate_ensembles(trainer, ensembles, base_seed: int, num_episodes: int) -> np.ndarray:
-    """Greedy returns [seeds, episodes] of vmapped ensembles."""
+def evaluate_states(trainer, states, base_seed: int, num_episodes: int) -> np.ndarray:
+    """Greedy returns [seeds, episodes] of the trained policies in vmapped train states."""
     limit = episode_limit(trainer.env_params)
 
-    def one(key, ens):
-        return evaluate(key, trainer.env, trainer.env_params, lambda obs: greedy_actions(ens, obs), num_episodes, limit)
+    def one(key, state):
+        return evaluate(key, trainer.env, trainer.env_params, lambda obs: trainer.greedy(state, obs), num_episodes, limit)
 
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(base_seed, ensembles.features.shape[0]))
-    return np.asarray(jax.jit(jax.vmap(one))(keys, ensembles))
+    num_seeds = jax.tree.leaves(states)[0].shape[0]
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(base_seed, num_seeds))
+    return np.asarray(jax.jit(jax.vmap(one))(keys, states))
 
 
 def evaluate_policy_file(policy: RulePolicy, env_id: str, episodes: int, seed: int) -> dict:
@@ -154,12 +163,9 @@ def write_curves(out: Path, metrics: dict) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
     x = steps[0]
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean, lo, hi = np.nanmean(returns, 0), np.nanmin(returns, 0), np.nanmax(returns, 0)
+    with warnings.catch_warnings():  # all-NaN columns before the first finished episode
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, lo, hi = np.nanmean(returns, 0), np.nanmin(returns, 0), np.nanmax(returns, 0)
     ax.fill_between(x, lo, hi, alpha=0.25, label="min-max over seeds")
     ax.plot(x, mean, label=f"mean over {returns.shape[0]} seed(s)")
     ax.set_xlabel("env steps per seed")
@@ -174,8 +180,6 @@ def write_curves(out: Path, metrics: dict) -> None:
 
 
 def cmd_train(args) -> None:
-    if args.algo not in ALGOS:
-        raise UsageError(f"--algo: unknown learner {args.algo!r}; available: {', '.join(ALGOS)}")
     if args.resume or args.checkpoint_every:
         raise UsageError("--checkpoint-every/--resume: checkpointing is not available in this version")
     if args.devices is not None and args.devices > len(jax.local_devices()):
@@ -189,17 +193,19 @@ def cmd_train(args) -> None:
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
 
-    trainer, state, metrics, compile_s, train_s = run_training(config, args.seeds, args.seed, log)
-    ensembles = state.ensemble
-    policies = [RulePolicy.from_ensemble(jax.tree.map(lambda leaf: leaf[i], ensembles), spec) for i in range(args.seeds)]
-    for i, p in enumerate(policies):
-        p.save(out / f"policy_seed{i}.json")
+    trainer, state, metrics, compile_s, train_s = run_training(config, args.seeds, args.seed, log, args.algo)
+    complexity = []
+    for i in range(args.seeds):
+        policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state), spec)
+        if policy is not None:
+            write_json_atomic(out / f"policy_seed{i}.json", policy)
+            if policy.get("format") == "nsac-policy/1":
+                complexity.append(RulePolicy.from_dict(policy).complexity())
     write_curves(out, metrics)
     final = None
     if args.eval_episodes > 0:
         log(f"evaluating {args.eval_episodes} greedy episodes per seed ...")
-        final = evaluate_ensembles(trainer, ensembles, args.seed, args.eval_episodes).mean(axis=1)
-    complexity = [p.complexity() for p in policies]
+        final = evaluate_states(trainer, state, args.seed, args.eval_episodes).mean(axis=1)
     total_steps = int(metrics["env_steps"][0, -1])
     summary = {
         "env": config.env,
@@ -208,12 +214,12 @@ def cmd_train(args) -> None:
         "total_env_steps": total_steps,
         "compile_seconds": compile_s,
         "train_seconds": train_s,
-        "env_steps_per_second": args.seeds * (total_steps - config.warm_start_updates * config.steps_per_update) / max(train_s, 1e-9),
+        "env_steps_per_second": args.seeds * (total_steps - getattr(config, "warm_start_steps", 0)) / max(train_s, 1e-9),
         "final_return_mean": None if final is None else float(final.mean()),
         "final_return_std": None if final is None else float(final.std()),
         "final_return_per_seed": None if final is None else [float(v) for v in final],
-        "complexity": {k: float(np.mean([c[k] for c in complexity])) for k in ("rules", "conditions", "parameters")},
-        "complexity_per_seed": complexity,
+        "complexity": {k: float(np.mean([c[k] for c in complexity])) for k in ("rules", "conditions", "parameters")} if complexity else None,
+        "complexity_per_seed": complexity or None,
         "jax_version": jax.__version__,
         "devices": [str(d) for d in jax.local_devices()],
     }
