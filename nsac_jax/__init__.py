@@ -1,8 +1,14 @@
 """nsac_jax: Neural+Symbolic Actor-Critic with rule-ensemble actors, in JAX."""
 
-from nsac_jax.rules import RuleEnsemble, empty_ensemble
-from nsac_jax.supervised import RuleModel, fit_rule_ensemble, make_fit
-
 __version__ = "0.1.0"
 
-__all__ = ["RuleEnsemble", "RuleModel", "empty_ensemble", "fit_rule_ensemble", "make_fit", "__version__"]
+from nsac_jax.config import NSACConfig
+from nsac_jax.policy import PolicyFormatError, RulePolicy
+from nsac_jax.rules import RuleEnsemble, empty_ensemble
+from nsac_jax.supervised import RuleModel, fit_rule_ensemble, make_fit
+from nsac_jax.train import TrainResult, make_train
+
+__all__ = [
+    "NSACConfig", "PolicyFormatError", "RuleEnsemble", "RuleModel", "RulePolicy", "TrainResult",
+    "empty_ensemble", "fit_rule_ensemble", "make_fit", "make_train", "__version__",
+]
