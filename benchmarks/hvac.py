@@ -1,0 +1,168 @@
+"""HVAC benchmark: surrogate speed, calibration errors and yearly returns vs real Sinergym.
+
+    .venv/bin/python benchmarks/hvac.py [--real] [--out benchmarks/results/hvac.json]
+
+Reports
+* surrogate env steps/s, 1,024 envs vmapped in a jitted scan (``HVAC-1Zone-v0``,
+  ``HVAC-5Zone-v0``), next to real Sinergym's steps/s (recorded with
+  ``envs/data/record_sinergym.py``; with ``--real`` also measured now through the bridge);
+* the calibration errors on held-out weeks (``envs/data/hvac_1zone_calibrated.json``);
+* the yearly return of every constant action and of a rule-based controller in both surrogates
+  and in real Sinergym (constant actions from the recording; the controller with ``--real``),
+  and whether the surrogates rank the constant actions as EnergyPlus does;
+* trained NSAC and PPO policies: :func:`trained_policy_returns`, to be filled in with the
+  training loop (reported as not run until then).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from envs import hvac, hvac_calibrate
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL_ID = "Eplus-5zone-hot-discrete-v1"
+
+
+def surrogate_steps_per_second(env_id: str, num_envs: int = 1024, steps: int = 500) -> float:
+    """Env steps/s of ``env_id`` with ``num_envs`` envs vmapped, random actions (after compile)."""
+    env, params = envs.make(env_id)
+
+    @jax.jit
+    def run(key):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_envs),
+                                                            params)
+
+        def body(state, k):
+            ka, ks = jax.random.split(k)
+            actions = jax.random.randint(ka, (num_envs,), 0, 10)
+            obs, state, r, _, _, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(ks, num_envs), state, actions, params)
+            return state, r.sum()
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1].sum()
+
+    jax.block_until_ready(run(jax.random.key(0)))
+    start = time.perf_counter()
+    jax.block_until_ready(run(jax.random.key(1)))
+    return num_envs * steps / (time.perf_counter() - start)
+
+
+def rule_based_action(obs: jax.Array, feature_names: tuple[str, ...]) -> jax.Array:
+    """Sinergym-default-like controller: comfort-range setpoints by season.
+
+    1 June to 30 September: action 4 (heat 16, cool 26: cool to the summer comfort limit);
+    otherwise action 8 (heat 20, cool 23.25: heat to the winter comfort limit).
+    """
+    month = obs[feature_names.index("month")]
+    return jnp.where((month >= 6) & (month <= 9), 4, 8)
+
+
+def yearly_returns(env_id: str, key: jax.Array) -> dict[str, object]:
+    """Yearly return of each constant action and of :func:`rule_based_action` in a surrogate."""
+    env, params = envs.make(env_id)
+    names = envs.spec(env_id).feature_names
+
+    def episode(policy):
+        obs, state = env.reset(key, params)
+
+        def body(carry, k):
+            obs, state, total = carry
+            obs, state, r, _, _, _ = env.step_env(k, state, policy(obs), params)
+            return (obs, state, total + r), None
+
+        keys = jax.random.split(key, params.max_steps_in_episode)
+        return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), keys)[0][2]
+
+    constants = jax.jit(jax.vmap(lambda a: episode(lambda obs: a)))(jnp.arange(10))
+    rbc = jax.jit(lambda: episode(lambda obs: rule_based_action(obs, names)))()
+    return {"constant": np.asarray(constants).round(1).tolist(), "rule_based": float(rbc)}
+
+
+def real_rule_based_return() -> tuple[float, float]:
+    """(yearly return, steps/s) of :func:`rule_based_action` in real Sinergym via the bridge."""
+    env, params = envs.make(f"sinergym:{REAL_ID}")
+    names = envs.spec(f"sinergym:{REAL_ID}").feature_names
+
+    @jax.jit
+    def run(key):
+        obs, state = env.reset(key)
+
+        def body(carry, k):
+            obs, state, total = carry
+            obs, state, r, _, _, _ = env.step(k, state, rule_based_action(obs, names))
+            return (obs, state, total + r), None
+
+        keys = jax.random.split(key, params.max_steps_in_episode)
+        return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), keys)[0][2]
+
+    start = time.perf_counter()
+    total = float(run(jax.random.key(0)))
+    speed = params.max_steps_in_episode / (time.perf_counter() - start)
+    env.close()
+    return total, speed
+
+
+def trained_policy_returns(env_id: str, algo: str) -> float | None:
+    """Yearly return of a policy trained by ``algo`` ("nsac" or "ppo") on ``env_id``.
+
+    Placeholder for the training-loop owner: returns None (reported as "not run").
+    """
+    del env_id, algo
+    return None
+
+
+def same_ranking(a: list[float], b: list[float]) -> bool:
+    """Whether the two return lists order the actions identically."""
+    return list(np.argsort(a)) == list(np.argsort(b))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--real", action="store_true",
+                        help="also run real Sinergym through the bridge (a year, ~1 min)")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/hvac.json")
+    args = parser.parse_args()
+    recording = np.load(hvac_calibrate.TRACE)
+    calibration = json.loads(hvac.CALIBRATED_1ZONE.read_text())["report"]
+    real_constant = hvac_calibrate.real_returns().round(1).tolist()
+    result: dict[str, object] = {
+        "jax_version": jax.__version__, "devices": [str(d) for d in jax.devices()],
+        "real_sinergym_steps_per_second_recorded": float(np.median(
+            recording["steps_per_second"])),
+        "calibration_held_out": calibration["held_out"],
+        "real": {"constant": real_constant, "uniform_random": float(
+            recording["random_rewards"].sum())},
+    }
+    for env_id in ("HVAC-1Zone-v0", "HVAC-5Zone-v0"):
+        speed = surrogate_steps_per_second(env_id)
+        returns = yearly_returns(env_id, jax.random.key(0))
+        result[env_id] = {
+            "steps_per_second_1024_envs": round(speed),
+            "speedup_vs_real": round(speed / result["real_sinergym_steps_per_second_recorded"]),
+            **returns,
+            "best_constant": int(np.argmax(returns["constant"])),
+            "same_ranking_as_real": same_ranking(returns["constant"], real_constant),
+            "nsac": trained_policy_returns(env_id, "nsac"),
+            "ppo": trained_policy_returns(env_id, "ppo"),
+        }
+        print(env_id, json.dumps(result[env_id]), flush=True)
+    result["HVAC-1Zone-v0"]["replay_constant"] = calibration["returns_replay"]
+    if args.real:
+        total, speed = real_rule_based_return()
+        result["real"].update(rule_based=total, bridge_steps_per_second=speed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1))
+    print(json.dumps({k: v for k, v in result.items() if not k.startswith("HVAC")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
