@@ -80,16 +80,29 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=_non_negative("--seed"), default=0, help="seed")
     e.add_argument("--json", action="store_true", help="print JSON")
 
-    r = sub.add_parser("rules", help="print the rules of a policy file")
+    r = sub.add_parser("rules", help="print the rules of a policy file", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("--policy", required=True, help="policy file")
     r.add_argument("--raw", action="store_true", help="print the exact stored rules instead of the simplified form")
+    r.add_argument("--states", default=None, help="state sample (.npy [N, d], or .csv one state a line) on which the "
+                   "rounded thresholds must decide exactly as the stored ones; also used by --plot")
+    r.add_argument("--visited", type=_non_negative("--visited"), default=0, help="use this many states visited by the "
+                   "stochastic policy in its env as the sample (0: none, but --plot without --states uses 2000)")
+    r.add_argument("--seed", type=_non_negative("--seed"), default=0, help="seed of the --visited episodes")
+    r.add_argument("--plot", default=None, help="also write region, contribution and (HVAC) setpoint plots to this folder")
+    r.add_argument("--features", default=None, help="the two features of the region plot, e.g. position,velocity "
+                   "(default: the two most used)")
+    r.add_argument("--state", default=None, help="state of the contribution plot, comma-separated "
+                   "(default: the sample state at which most rules fire)")
+    r.add_argument("--fixed", default=None, help="fix the other features of the plots at this comma-separated state "
+                   "instead of marginalising over the sample")
 
-    x = sub.add_parser("explain", help="explain the decision for one state")
+    x = sub.add_parser("explain", help="explain the decision for one state", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     x.add_argument("--policy", required=True, help="policy file")
-    x.add_argument("--state", required=True, help='comma-separated feature values, e.g. "0.1,0,-0.02,0.3"')
-    x.add_argument("--json", action="store_true", help="print JSON")
+    x.add_argument("--state", required=True, help='comma-separated feature values, e.g. "0.1,0,-0.02,0.3" (write --state=-0.5,0.01 when the first is negative)')
+    x.add_argument("--json", action="store_true", help="print the contract's JSON instead of words")
 
-    ex = sub.add_parser("export", help="export a policy as a standalone Python module or JSON")
+    ex = sub.add_parser("export", help="export a policy as a standalone Python module or JSON",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ex.add_argument("--policy", required=True, help="policy file")
     ex.add_argument("--format", required=True, choices=["python", "json"], help="output format")
     ex.add_argument("--out", required=True, help="output file")
@@ -136,38 +149,55 @@ def cmd_envs(args) -> None:
         print(f"{env_id:28s} obs {s.obs_dim:4d}  actions {s.num_actions}: {', '.join(s.action_names)}")
 
 
-def cmd_rules(args) -> None:
-    from nsac_jax.rule_text import format_rule, simplify
+def _state_sample(args, policy):
+    """(states [N, d] or None, words saying where they come from) for ``nsac rules``."""
+    if args.states:
+        from nsac_jax.visited import load_states
 
+        try:
+            return load_states(args.states, len(policy.feature_names)), f" of {args.states}"
+        except ValueError as e:
+            raise UsageError(f"--states: {e}") from None
+    count = args.visited or (2000 if args.plot else 0)
+    if not count:
+        return None, ""
+    import envs
+    from nsac_jax.visited import visited_states
+
+    if policy.env not in envs.list_envs():
+        raise UsageError(f"--visited: the policy's env {policy.env!r} is not available here; pass --states instead")
+    print(f"collecting {count} states visited by the stochastic policy in {policy.env} (seed {args.seed}) ...", file=sys.stderr)
+    return visited_states(policy, num_states=count, seed=args.seed), f" visited by the stochastic policy in {policy.env} (seed {args.seed})"
+
+
+def cmd_rules(args) -> None:
     policy = _load_policy(args.policy)
-    c = policy.complexity()
-    print(f"policy for {policy.env}: {c['rules']} rules, {c['conditions']} conditions, {c['parameters']} parameters")
-    for name, rules in zip(policy.action_names, policy.actions):
-        print(f"\naction {name}:")
-        shown = rules if args.raw else sorted((simplify(r) for r in rules), key=lambda r: -abs(r.weight))
-        for r in shown:
-            print("  " + format_rule(r, policy.feature_names))
+    try:
+        fixed = _parse_state(args.fixed, policy) if args.fixed else None
+    except UsageError as e:
+        raise UsageError(str(e).replace("--state:", "--fixed:", 1)) from None
+    state = _parse_state(args.state, policy) if args.state else None
+    features = None
+    if args.features:
+        features = [f.strip() for f in args.features.split(",")]
+        if len(features) != 2 or features[0] == features[1] or not set(features) <= set(policy.feature_names):
+            raise UsageError(f"--features: expected two different feature names of {', '.join(policy.feature_names)}, got {args.features!r}")
+    states, sample = _state_sample(args, policy)
+    print(policy.rules_text(raw=args.raw, states=states, sample=sample))
+    if args.plot:
+        from nsac_jax.plots import write_plots
+
+        for path in write_plots(policy, args.plot, states=states, fixed=fixed, features=features, state=state):
+            print(f"wrote {path}", file=sys.stderr)
 
 
 def cmd_explain(args) -> None:
-    from nsac_jax.rule_text import Condition, Rule, format_conditions, simplify
-
     policy = _load_policy(args.policy)
     state = _parse_state(args.state, policy)
-    info = policy.explain(state)
     if args.json:
-        print(json.dumps(info, indent=2))
-        return
-    print("state: " + ", ".join(f"{n} = {v:g}" for n, v in zip(policy.feature_names, state)))
-    for a, name in enumerate(policy.action_names):
-        fired = [f for f in info["fired"] if f["action"] == name]
-        print(f"\naction {name}: logit {info['logits'][a]:+.4f}, probability {info['probabilities'][a]:.3f}")
-        if not fired:
-            print("  no rule fires")
-        for f in fired:
-            rule = simplify(Rule(f["weight"], tuple(Condition(c["index"], c["op"], c["threshold"]) for c in f["rule"])))
-            print(f"  {f['weight']:+.4f} because {format_conditions(rule.conditions, policy.feature_names)}")
-    print(f"\nchosen action: {info['action_name']} (highest logit)")
+        print(json.dumps(policy.explain(state), indent=2))
+    else:
+        print(policy.describe(state))
 
 
 def cmd_export(args) -> None:
@@ -199,7 +229,9 @@ def cmd_sinergym(args) -> None:
 
 def main(argv=None) -> int:
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
         args = build_parser().parse_args(argv)
+        args.explicit_flags = [a.split("=", 1)[0] for a in argv if a.startswith("--")]
         if args.command == "train":
             from nsac_jax.train_cli import cmd_train
 
@@ -210,6 +242,8 @@ def main(argv=None) -> int:
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2
+    except SystemExit:
+        raise
     except KeyboardInterrupt:
         print("nsac: interrupted", file=sys.stderr)
         return 130

@@ -26,7 +26,7 @@ import numpy as np
 from nsac_jax import rules as rules_lib
 from nsac_jax.files import write_text_atomic
 from nsac_jax.rule_text import (Condition, Rule, canonical_rules, ensemble_rules, format_conditions, format_number,
-                                format_rule, format_weight, round_thresholds, simplify)
+                                format_weight, round_thresholds, simplify)
 
 FORMAT = "nsac-policy/1"
 
@@ -85,7 +85,8 @@ class RulePolicy:
             )
         if not np.all(np.isfinite(x)):
             raise ValueError("obs: must contain only finite numbers")
-        return x.astype(np.float32), single
+        with np.errstate(over="ignore"):  # beyond float32's range: +-inf, compared as such
+            return x.astype(np.float32), single
 
     def logits(self, obs) -> np.ndarray:
         """Logits (float32) for one state [d] -> [A] (numpy) or a batch [N, d] -> [N, A] (jitted)."""
@@ -174,9 +175,10 @@ class RulePolicy:
                 lines.append(f"{' and '.join(tied)} tie at {format_weight(logits[best])}; ties go to the lowest "
                              f"action index, so the policy chooses {names[best]}.")
             else:
-                lines.append(f"The policy chooses {names[best]}: its logit {format_weight(logits[best])} is "
+                lines.append(f"The greedy policy chooses {names[best]}: its logit {format_weight(logits[best])} is "
                              f"{float(logits[best]) - float(logits[second]):.4f} above the next best, "
-                             f"{names[second]} ({format_weight(logits[second])}).")
+                             f"{names[second]} ({format_weight(logits[second])}); the stochastic policy picks it "
+                             f"with probability {info['probabilities'][best]:.3f}.")
             deciding = []
             for f in info["fired"]:
                 a = names.index(f["action"])
@@ -223,7 +225,7 @@ class RulePolicy:
             if states is not None and not raw:
                 shown = round_thresholds(shown, states)
             lines.append(f"\n{name} ({len(shown)} rules):")
-            lines.extend("  " + format_rule(r, self.feature_names) for r in shown)
+            lines.extend(f"  {format_weight(r.weight)} if {format_conditions(r.conditions, self.feature_names)}" for r in shown)
             if not shown:
                 lines.append("  (none: logit always 0)")
         return "\n".join(lines)

@@ -187,5 +187,6 @@ def format_conditions(
 
 
 def format_rule(rule: Rule, feature_names: Sequence[str], digits: int | None = None) -> str:
-    """``+4.5606 if x3 >= 0.59 & x0 <= 0.4``."""
-    return f"{format_weight(rule.weight)} if {format_conditions(rule.conditions, feature_names, digits)}"
+    """``+4.5606 if x3 >= 0.59 & x0 <= 0.4`` (weights always with four decimals; ``nsac rules``
+    uses ``format_weight``, which keeps tiny weights visible)."""
+    return f"{rule.weight:+.4f} if {format_conditions(rule.conditions, feature_names, digits)}"

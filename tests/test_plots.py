@@ -1,0 +1,73 @@
+"""Plots are written, non-empty PNGs of the documented pixel size; ``nsac rules --plot`` writes them."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from nsac_jax import cli, plots
+from nsac_jax.policy import RulePolicy
+from nsac_jax.rule_text import Condition, Rule
+from policy_cases import random_policy, random_states
+
+
+def png_size(path) -> tuple[int, int]:
+    data = open(path, "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000
+    return struct.unpack(">II", data[16:24])
+
+
+def test_region_plot_fixed_and_marginalised(tmp_path):
+    policy, x = random_policy(0), random_states(0)
+    p1 = plots.region_plot(policy, "alpha", "beta", tmp_path / "m.png", states=x, resolution=40)
+    p2 = plots.region_plot(policy, 0, 2, tmp_path / "f.png", fixed=x[0], resolution=40)
+    for p in (p1, p2):
+        assert png_size(p) == (4 * 400, 340)  # 3 actions + the greedy panel, one row
+    with pytest.raises(ValueError, match="unknown 'delta'"):
+        plots.region_plot(policy, "alpha", "delta", tmp_path / "x.png")
+
+
+def test_contribution_plot(tmp_path):
+    policy, x = random_policy(1), random_states(1)
+    state = plots.most_informative_state(policy, x)
+    info = policy.explain(state)
+    bars = max(sum(f["action"] == a for f in info["fired"]) for a in policy.action_names) + 1
+    path = plots.contribution_plot(policy, state, tmp_path / "c.png")
+    assert png_size(path) == (1000, round(len(policy.action_names) * (60 + 40 * bars)))
+
+
+def test_hvac_plot_against_hour_and_outdoor_temperature(tmp_path):
+    from envs import hvac
+
+    names = hvac.feature_names(1)
+    hour, temp = names.index("hour"), names.index("outdoor_temperature")
+    # warm: low heating setpoint; cold nights: heat to 21; occupied hours: cool to 23.25
+    actions = [[] for _ in hvac.ACTION_NAMES]
+    actions[0] = [Rule(2.0, (Condition(temp, ">=", 15.0),))]
+    actions[9] = [Rule(3.0, (Condition(temp, "<=", 5.0), Condition(hour, "<=", 7.0)))]
+    actions[7] = [Rule(2.5, (Condition(hour, ">=", 9.0), Condition(hour, "<=", 18.0)))]
+    policy = RulePolicy("HVAC-1Zone-v0", names, hvac.ACTION_NAMES, actions)
+    np.testing.assert_array_equal(plots.hvac_setpoints(policy)[[0, 9], 0], [12.0, 21.0])
+    rng = np.random.default_rng(0)
+    states = rng.uniform(0, 30, (64, len(names))).astype(np.float32)
+    path = plots.hvac_plot(policy, tmp_path / "h.png", states=states, resolution=48)
+    assert png_size(path) == (1200, 340)
+    written = plots.write_plots(policy, tmp_path / "all", states=states)
+    assert sorted(p.name for p in written) == ["contributions.png", "hvac.png",
+                                               f"regions_{names[hour]}_{names[temp]}.png"]
+
+
+def test_rules_plot_command(tmp_path, capsys):
+    policy = random_policy(2)
+    src = tmp_path / "p.json"
+    policy.save(src)
+    np.savetxt(tmp_path / "s.csv", random_states(2), delimiter=",", header="alpha,beta,gamma", comments="")
+    argv = ["rules", "--policy", str(src), "--states", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "out"),
+            "--features", "gamma,alpha", "--state", "0,0.5,-0.25"]
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert "no condition changes on 200 states" in captured.out
+    for name in ("regions_gamma_alpha.png", "contributions.png"):
+        assert png_size(tmp_path / "out" / name)[0] > 0 and name in captured.err
