@@ -35,7 +35,8 @@ def run_env(env_id: str, seeds: int, total_steps: int | None, episodes: int) -> 
         values["total_steps"] = total_steps
     config = NSACConfig.from_dict(values)
     start = time.perf_counter()
-    trainer, state, metrics, compile_s, train_s = run_training(config, seeds, 0, log=lambda m: print(f"[{env_id}] {m}", flush=True))
+    outcome = run_training(config, seeds, 0, log=lambda m: print(f"[{env_id}] {m}", flush=True))
+    trainer, state, metrics = outcome.trainer, outcome.state, outcome.metrics
     returns = evaluate_states(trainer, state, 0, episodes).mean(axis=1)
     out = RESULTS / "classic_control" / env_id
     spec = envs.spec(env_id)
@@ -53,9 +54,9 @@ def run_env(env_id: str, seeds: int, total_steps: int | None, episodes: int) -> 
         "target": TARGETS.get(env_id), "target_met": bool(returns.mean() >= TARGETS.get(env_id, -np.inf)),
         "max_rules_per_action": config.num_rules,
         "parameters_mean": float(np.mean([c["parameters"] for c in complexity])),
-        "compile_seconds": compile_s, "train_seconds": train_s,
+        "compile_seconds": outcome.compile_seconds, "train_seconds": outcome.train_seconds,
         "wall_seconds": time.perf_counter() - start,
-        "env_steps_per_second_all_seeds": seeds * int(metrics["env_steps"][0, -1]) / train_s,
+        "env_steps_per_second_all_seeds": outcome.env_steps_per_second,
         "config": config.to_dict(), "jax_version": jax.__version__,
     }
 

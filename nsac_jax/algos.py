@@ -29,3 +29,18 @@ class Algo:
 ALGOS: dict[str, Algo] = {
     "nsac": Algo("nsac", NSACConfig, make_trainer, "neural critic + rule-ensemble actor (this package)"),
 }
+
+
+def _register_baselines() -> None:
+    from nsac_jax.baselines import a2c, dqn, ppo, qtable
+
+    for name, module, cls, text in (
+        ("a2c", a2c, a2c.A2CConfig, "A2C, MLP actor and critic (RL-Zoo defaults)"),
+        ("ppo", ppo, ppo.PPOConfig, "PPO, MLP actor and critic (RL-Zoo defaults)"),
+        ("dqn", dqn, dqn.DQNConfig, "DQN with replay buffer and target network (RL-Zoo defaults)"),
+        ("qtable", qtable, qtable.QTableConfig, "tabular Q-learning (native or uniform grid)"),
+    ):
+        ALGOS[name] = Algo(name, cls, module.make_trainer, text)
+
+
+_register_baselines()

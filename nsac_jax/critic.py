@@ -11,15 +11,18 @@ import optax
 
 
 class MLP(nn.Module):
-    """tanh MLP: [N, d] -> [N, out] (out = 1 gives a value head squeezed to [N])."""
+    """MLP (tanh, or ``activation="relu"``): [N, d] -> [N, out] (out = 1 gives a value head
+    squeezed to [N]); orthogonal init, output gain 1 for a value head and 0.01 for logits."""
 
     hidden: Sequence[int]
     out: int = 1
+    activation: str = "tanh"
 
     @nn.compact
     def __call__(self, x):
         for h in self.hidden:
-            x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x))
+            x = nn.Dense(h, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x)
+            x = nn.relu(x) if self.activation == "relu" else nn.tanh(x)
         scale = 1.0 if self.out == 1 else 0.01
         y = nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(scale))(x)
         return y[..., 0] if self.out == 1 else y

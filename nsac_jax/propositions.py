@@ -42,8 +42,11 @@ def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -
     hi = jnp.minimum(lo + 1, jnp.maximum(n_valid - 1, 0))
     frac = pos - lo.astype(column.dtype)
     below, above = ordered[lo], ordered[hi]
-    diff = above - below  # numpy's lerp, bit for bit: from the nearer end
-    return jnp.where(frac >= 0.5, above - diff * (1 - frac), below + diff * frac)
+    # numpy's lerp, bit for bit: from the nearer end, each product rounded before the sum (the
+    # barrier keeps XLA from fusing them into an FMA, which rounds once)
+    diff = above - below
+    from_below, from_above = jax.lax.optimization_barrier((diff * frac, diff * (1 - frac)))
+    return jnp.where(frac >= 0.5, above - from_above, below + from_below)
 
 
 def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

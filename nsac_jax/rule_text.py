@@ -125,8 +125,8 @@ def _shortest_in(t: np.float32, ok, span: float) -> float:
 
 def round_threshold(condition: Condition, values: np.ndarray) -> Condition:
     """``condition`` with the shortest threshold that keeps its truth on every value of its
-    feature in ``values`` [N] (float32). The threshold only moves towards observed values, up to
-    the nearest one; with no sample on either side it stays exact."""
+    feature in ``values`` [N] (float32): it stays between the nearest sample values on either
+    side, and with no sample on one side it only moves towards the other side's nearest one."""
     v = np.asarray(values, np.float32)
     t = np.float32(condition.threshold)
     if condition.op == "<=":  # holds iff v <= t: keep lo <= t' < hi
@@ -139,7 +139,7 @@ def round_threshold(condition: Condition, values: np.ndarray) -> Condition:
         lo = not_held.max() if not_held.size else np.nextafter(t, np.float32(-np.inf))
         hi = held.min() if held.size else t
         ok = lambda c: bool(lo < c <= hi)  # noqa: E731
-    if not (held.size and not_held.size):
+    if not v.size:
         return condition
     return Condition(condition.feature, condition.op, _shortest_in(t, ok, float(hi - lo)))
 

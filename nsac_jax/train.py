@@ -155,6 +155,9 @@ class Trainer:
             "actor_loss": info.loss,
             "rules": jnp.sum(ensemble.rule_mask),
             "replacement_accepted": info.accepted & jnp.any(info.full),
+            "finite": jnp.all(jnp.isfinite(traj.obs)) & jnp.all(jnp.isfinite(traj.reward))
+            & jnp.isfinite(critic_loss) & jnp.all(jnp.isfinite(ensemble.weights))
+            & jnp.all(jnp.isfinite(ensemble.thresholds)),
         }
         state = state.replace(runner=runner, ensemble=ensemble, key=key, update=state.update + 1)
         return state, metrics

@@ -6,7 +6,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import math
+import signal
 import sys
 import time
 import tomllib
@@ -18,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from nsac_jax import checkpoint
 from nsac_jax.algos import ALGOS
 from nsac_jax.cli import UsageError
 from nsac_jax.evaluate import episode_limit, evaluate
@@ -84,9 +87,57 @@ def _fmt_return(values: np.ndarray) -> str:
     return f"{finite.mean():9.2f}" if finite.size else "      n/a"
 
 
-def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = "nsac"):
-    """Train ``num_seeds`` seeds vmapped in compiled chunks. -> (trainer, final state, metrics
-    dict of [seeds, updates] numpy arrays, compile_seconds, train_seconds)."""
+class TrainingStopped(Exception):
+    """Training ended early: interrupted by a signal (checkpoint written) or non-finite values."""
+
+    def __init__(self, message: str, exit_code: int):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+@dataclasses.dataclass
+class Checkpointing:
+    """Where and how often to checkpoint: ``out`` folder, every ``every`` updates (0: only on a
+    signal), ``manifest`` facts stored with each checkpoint."""
+
+    out: Path
+    every: int
+    manifest: dict
+
+
+@dataclasses.dataclass
+class RunOutcome:
+    """What ``run_training`` returns: metrics are [seeds, updates] numpy arrays; the rate counts
+    all seeds' env steps trained in this call over ``train_seconds``."""
+
+    trainer: object
+    state: object
+    metrics: dict
+    compile_seconds: float
+    train_seconds: float
+    env_steps_per_second: float
+
+
+def _first_nonfinite(finite: np.ndarray, first_update: int) -> tuple[int, int] | None:
+    """(update number, seed) of the first False in ``finite`` [seeds, updates], or None."""
+    bad = ~finite
+    if not bad.any():
+        return None
+    update = int(np.argmax(bad.any(axis=0)))
+    return first_update + update, int(np.argmax(bad[:, update]))
+
+
+def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = "nsac",
+                 checkpointing: Checkpointing | None = None, resume: Path | None = None):
+    """Train ``num_seeds`` seeds vmapped in compiled chunks of updates, with progress lines.
+
+    Checkpoints (``checkpointing``) are written at chunk boundaries every ``every`` updates and on
+    SIGINT/SIGTERM (then ``TrainingStopped`` is raised); ``resume`` continues from the newest valid
+    checkpoint in that folder. The chunking depends on the config alone, so a resumed run computes
+    exactly what an uninterrupted one does. Non-finite values inside training raise
+    ``TrainingStopped`` naming the update and seed (no checkpoint of that state is written).
+    -> RunOutcome.
+    """
     trainer = ALGOS[algo].make_trainer(config)
     keys = seed_keys(base_seed, num_seeds)
     chunk = _chunk_size(config.num_updates)
@@ -95,25 +146,64 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     state = init(keys)
     jax.block_until_ready(state)
     init_seconds = time.perf_counter() - t0
+    pieces, done = [], 0
+    if resume is not None:
+        found = checkpoint.latest_valid(resume, log)
+        if found is None:
+            raise UsageError(f"--resume: no valid checkpoint in {resume}/checkpoints")
+        manifest, data = found
+        state, saved_metrics = checkpoint.restore(state, data)
+        done = int(manifest["update"])
+        pieces.append(saved_metrics)
+        log(f"resumed from checkpoint at update {done}")
     t1 = time.perf_counter()
     run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk))).lower(state).compile()
     compile_seconds = init_seconds + time.perf_counter() - t1
     log(f"compiled in {compile_seconds:.1f} s; {config.num_updates} updates of {config.steps_per_update} env steps per seed, {num_seeds} seed(s)")
-    pieces = []
+
+    def merged():
+        return {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
+
+    def save_checkpoint():
+        checkpoint.save(checkpointing.out, done, {"state": state, "metrics": merged()}, checkpointing.manifest)
+
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):
+        stop["signal"] = signal.Signals(signum).name
+
+    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if checkpointing else {}
+    last_saved, start_done = done, done
     t_start = time.perf_counter()
-    for done in range(chunk, config.num_updates + 1, chunk):
-        state, metrics = run(state)
-        metrics = jax.device_get(metrics)
-        pieces.append(metrics)
-        elapsed = time.perf_counter() - t_start
-        steps = int(metrics["env_steps"][0, -1])
-        rate = num_seeds * (done * config.steps_per_update) / max(elapsed, 1e-9)
-        rules = f"  rules {int(metrics['rules'][:, -1].mean()):3d}" if "rules" in metrics else ""
-        log(f"update {done:6d}/{config.num_updates}  env steps {steps:9d}  return {_fmt_return(metrics['return_mean'][:, -1])}"
-            f"{rules}  {rate:9.0f} steps/s")
+    try:
+        while done < config.num_updates:
+            new_state, metrics = run(state)
+            metrics = jax.device_get(metrics)
+            if "finite" in metrics:
+                where = _first_nonfinite(np.asarray(metrics["finite"]), done + 1)
+                if where is not None:
+                    kept = f"; last good checkpoint: update {last_saved}" if checkpointing and last_saved else ""
+                    raise TrainingStopped(f"non-finite value (NaN or inf) in training at update {where[0]}, seed {where[1]}{kept}", 1)
+            state, done = new_state, done + chunk
+            pieces.append(metrics)
+            elapsed = time.perf_counter() - t_start
+            rate = num_seeds * ((done - start_done) * config.steps_per_update) / max(elapsed, 1e-9)
+            rules = f"  rules {int(metrics['rules'][:, -1].mean()):3d}" if "rules" in metrics else ""
+            log(f"update {done:6d}/{config.num_updates}  env steps {int(metrics['env_steps'][0, -1]):9d}"
+                f"  return {_fmt_return(metrics['return_mean'][:, -1])}{rules}  {rate:9.0f} steps/s")
+            if checkpointing and ((checkpointing.every and done - last_saved >= checkpointing.every) or stop["signal"]):
+                save_checkpoint()
+                last_saved = done
+            if stop["signal"] and done < config.num_updates:
+                raise TrainingStopped(
+                    f"{stop['signal']}: stopped at update {done}/{config.num_updates}, checkpoint saved; "
+                    f"resume with: nsac train --resume {checkpointing.out}", 130 if stop["signal"] == "SIGINT" else 143)
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
     train_seconds = time.perf_counter() - t_start
-    merged = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
-    return trainer, state, merged, compile_seconds, train_seconds
+    rate = num_seeds * (done - start_done) * config.steps_per_update / max(train_seconds, 1e-9)
+    return RunOutcome(trainer, state, merged(), compile_seconds, train_seconds, rate)
 
 
 def evaluate_states(trainer, states, base_seed: int, num_episodes: int) -> np.ndarray:
@@ -179,23 +269,75 @@ def write_curves(out: Path, metrics: dict) -> None:
     write_bytes_atomic(out / "curves.png", buf.getvalue())
 
 
+RUN_FIELDS = ("algo", "seeds", "seed", "eval_episodes", "checkpoint_every")
+
+
+def _resume_settings(args) -> tuple[object, dict]:
+    """Config and run settings saved in ``--resume DIR``; refuses flags that contradict them."""
+    folder = Path(args.resume)
+    try:
+        saved = json.loads((folder / "config.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise UsageError(f"--resume: cannot read {folder / 'config.json'} ({e})") from None
+    run = {k: saved.pop(k) for k in RUN_FIELDS if k in saved}
+    algo = run.get("algo", "nsac")
+    if algo not in ALGOS:
+        raise UsageError(f"--resume: {folder / 'config.json'} names an unknown algo {algo!r}")
+    try:
+        config = ALGOS[algo].config_cls.from_dict(saved)
+    except ValueError as e:
+        raise UsageError(f"--resume: {folder / 'config.json'}: {e}") from None
+    requested = {}
+    for flag in args.explicit_flags:
+        name = flag[2:].replace("-", "_")
+        if name in ("resume", "out"):
+            continue
+        field = FLAG_FIELDS.get(name, name)
+        requested[field] = getattr(args, name)
+    if args.config:
+        with open(args.config, "rb") as f:
+            requested.update(tomllib.load(f))
+    requested.pop("config", None)
+    current = {**config.to_dict(), **run}
+    differing = [k for k, v in requested.items() if k in current and current[k] != (list(v) if isinstance(v, tuple) else v)]
+    unknown = [k for k in requested if k not in current and k != "devices"]
+    if differing or unknown:
+        names = ", ".join(f"{k} (saved {current.get(k)!r}, given {requested[k]!r})" for k in differing) + ", ".join(unknown)
+        raise UsageError(f"--resume: the run in {folder} has a different config: {names}")
+    if args.out != "runs/latest" and Path(args.out).resolve() != folder.resolve():
+        raise UsageError(f"--out: a resumed run writes into its own folder {folder}; drop --out or pass --out {folder}")
+    return config, {**{"algo": "nsac", "seeds": 1, "seed": 0, "eval_episodes": 100, "checkpoint_every": 0}, **run}
+
+
 def cmd_train(args) -> None:
-    if args.resume or args.checkpoint_every:
-        raise UsageError("--checkpoint-every/--resume: checkpointing is not available in this version")
     if args.devices is not None and args.devices > len(jax.local_devices()):
         raise UsageError(f"--devices: expected at most {len(jax.local_devices())} (local devices), got {args.devices}")
-    config = resolve_config(args)
-    out = Path(args.out)
+    if args.resume:
+        config, run = _resume_settings(args)
+        out = Path(args.resume)
+    else:
+        config = resolve_config(args)
+        run = {"algo": args.algo, "seeds": args.seeds, "seed": args.seed, "eval_episodes": args.eval_episodes,
+               "checkpoint_every": args.checkpoint_every}
+        out = Path(args.out)
+        if any((out / "checkpoints").glob("ckpt_*.json")):
+            raise UsageError(f"--out: {out} already holds checkpoints of a run; continue it with --resume {out} or choose another --out")
+        write_json_atomic(out / "config.json", {**run, **config.to_dict()})
+    seeds = run["seeds"]
     spec = envs.spec(config.env)
-    write_json_atomic(out / "config.json", {"algo": args.algo, "seeds": args.seeds, "seed": args.seed,
-                                            "eval_episodes": args.eval_episodes, **config.to_dict()})
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
 
-    trainer, state, metrics, compile_s, train_s = run_training(config, args.seeds, args.seed, log, args.algo)
+    checkpointing = Checkpointing(out, run["checkpoint_every"], {"config": config.to_dict(), **run})
+    try:
+        outcome = run_training(config, seeds, run["seed"], log, run["algo"], checkpointing, out if args.resume else None)
+    except TrainingStopped as e:
+        log(f"nsac train: {e}")
+        raise SystemExit(e.exit_code) from None
+    trainer, state, metrics = outcome.trainer, outcome.state, outcome.metrics
     complexity = []
-    for i in range(args.seeds):
+    for i in range(seeds):
         policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state), spec)
         if policy is not None:
             write_json_atomic(out / f"policy_seed{i}.json", policy)
@@ -203,18 +345,17 @@ def cmd_train(args) -> None:
                 complexity.append(RulePolicy.from_dict(policy).complexity())
     write_curves(out, metrics)
     final = None
-    if args.eval_episodes > 0:
-        log(f"evaluating {args.eval_episodes} greedy episodes per seed ...")
-        final = evaluate_states(trainer, state, args.seed, args.eval_episodes).mean(axis=1)
-    total_steps = int(metrics["env_steps"][0, -1])
+    if run["eval_episodes"] > 0:
+        log(f"evaluating {run['eval_episodes']} greedy episodes per seed ...")
+        final = evaluate_states(trainer, state, run["seed"], run["eval_episodes"]).mean(axis=1)
     summary = {
         "env": config.env,
-        "algo": args.algo,
-        "seeds": args.seeds,
-        "total_env_steps": total_steps,
-        "compile_seconds": compile_s,
-        "train_seconds": train_s,
-        "env_steps_per_second": args.seeds * (total_steps - getattr(config, "warm_start_steps", 0)) / max(train_s, 1e-9),
+        "algo": run["algo"],
+        "seeds": seeds,
+        "total_env_steps": int(metrics["env_steps"][0, -1]),
+        "compile_seconds": outcome.compile_seconds,
+        "train_seconds": outcome.train_seconds,
+        "env_steps_per_second": outcome.env_steps_per_second,
         "final_return_mean": None if final is None else float(final.mean()),
         "final_return_std": None if final is None else float(final.std()),
         "final_return_per_seed": None if final is None else [float(v) for v in final],
@@ -225,5 +366,5 @@ def cmd_train(args) -> None:
     }
     write_json_atomic(out / "summary.json", summary)
     if final is not None:
-        log(f"final greedy return: {final.mean():.2f} +- {final.std():.2f} over {args.seeds} seed(s)")
+        log(f"final greedy return: {final.mean():.2f} +- {final.std():.2f} over {seeds} seed(s)")
     log(f"wrote {out}/summary.json, curves.csv, curves.png, config.json, policy_seed*.json")

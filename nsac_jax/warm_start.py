@@ -1,15 +1,15 @@
 """Neural warm start (Appendix E of the NSAC paper): A2C with an MLP actor trains the critic
 for ``warm_start_steps`` env steps; the MLP actor is then dropped and the rule actor starts
-empty on top of the pretrained critic."""
+empty on top of the pretrained critic. The A2C update is the baseline's
+(:func:`nsac_jax.baselines.a2c.a2c_step`), run with NSAC's critic update."""
 
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import optax
 
+from nsac_jax.baselines.a2c import a2c_step
 from nsac_jax.critic import MLP
-from nsac_jax.rollout import collect
 
 
 def warm_start(trainer, state):
@@ -25,25 +25,17 @@ def warm_start(trainer, state):
         state, actor_params, actor_opt_state = carry
         key, rollout_key, critic_key = jax.random.split(state.key, 3)
 
-        def act(k, obs):
-            logits = actor.apply(actor_params, obs)
-            return jax.random.categorical(k, logits).astype(jnp.int32), jax.nn.log_softmax(logits)
+        def critic_step(k, traj):
+            adv, new_state, _ = trainer.critic_update(k, state, traj)
+            if c.normalize_advantages:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            return adv, new_state
 
-        runner, traj = collect(rollout_key, trainer.env, trainer.env_params, state.runner, act, c.rollout_steps)
-        adv, state, _ = trainer.critic_update(critic_key, state, traj)
-        if c.normalize_advantages:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-
-        def actor_loss(params):
-            logp = jax.nn.log_softmax(actor.apply(params, traj.obs))
-            chosen = jnp.take_along_axis(logp, traj.action[..., None], axis=-1)[..., 0]
-            entropy = -jnp.sum(jnp.exp(logp) * logp, axis=-1)
-            return -jnp.mean(adv * chosen) - 0.01 * jnp.mean(entropy)
-
-        grads = jax.grad(actor_loss)(actor_params)
-        updates, actor_opt_state = actor_opt.update(grads, actor_opt_state, actor_params)
-        state = state.replace(runner=runner, key=key)
-        return (state, optax.apply_updates(actor_params, updates), actor_opt_state), None
+        runner, actor_params, actor_opt_state, _, state = a2c_step(
+            rollout_key, critic_key, trainer.env, trainer.env_params, state.runner, actor, actor_opt,
+            actor_params, actor_opt_state, c.rollout_steps, critic_step, 0.01,
+        )
+        return (state.replace(runner=runner, key=key), actor_params, actor_opt_state), None
 
     carry = (state.replace(key=key), actor_params, actor_opt.init(actor_params))
     (state, _, _), _ = jax.lax.scan(a2c_update, carry, None, length=c.warm_start_updates)

@@ -1,0 +1,218 @@
+"""A2C with MLP actor and critic (Stable-Baselines3's A2C, in the JAX style of NSAC).
+
+One update: roll out ``num_envs`` envs for ``rollout_steps`` steps with the softmax policy
+(:func:`nsac_jax.rollout.collect`), n-step / GAE(``gae_lambda``) advantages (SB3's default
+``gae_lambda = 1`` is the plain n-step return), one RMSprop step of the critic on its squared
+error and one of the actor on ``-mean(A log pi) - ent_coef * H``. :func:`a2c_step` is the one A2C
+update; the NSAC warm start (:mod:`nsac_jax.warm_start`) runs the same function with NSAC's critic.
+
+Defaults per env (``A2CConfig.ZOO``, from rl-baselines3-zoo ``hyperparams/a2c.yml``; fields not
+listed there are SB3's A2C defaults: lr 7e-4, n_steps 5, gamma 0.99, gae_lambda 1, ent_coef 0,
+vf_coef 0.5, max_grad_norm 0.5, RMSprop alpha 0.99 eps 1e-5, pi/vf nets 64x64 tanh):
+
+| env | num_envs | total_steps | zoo note |
+| --- | --- | --- | --- |
+| CartPole-v1 | 8 | 500k | |
+| Acrobot-v1 | 16 | 500k | zoo also uses VecNormalize (not done here) |
+| MountainCar-v0 | 16 | 1M | zoo also uses VecNormalize (not done here) |
+| others (no zoo entry) | 8 | 1M | SB3 defaults |
+
+Deviations from SB3: actor and critic have separate optimizers, so the gradient-norm clip is
+per network rather than over both; no observation/reward normalisation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from nsac_jax import advantages as adv_lib
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, make_train_fn
+from nsac_jax.configbase import check_bool, check_float, check_hidden
+from nsac_jax.critic import MLP
+from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, reset_runner
+
+
+# ----------------------------------------------------------------------------------------------
+# The shared pieces: an MLP softmax policy and one A2C actor update with a pluggable critic.
+
+
+def mlp_policy(actor: MLP, params):
+    """``act(key, obs [E, d]) -> (actions [E], log_probs [E, A])`` of the softmax of ``actor``."""
+
+    def act(key, obs):
+        logits = actor.apply(params, obs)
+        return jax.random.categorical(key, logits).astype(jnp.int32), jax.nn.log_softmax(logits)
+
+    return act
+
+
+def policy_loss(actor: MLP, params, obs, actions, adv, entropy_coef: float):
+    """``-mean(A log pi(a|s)) - entropy_coef * mean H(pi(.|s))`` over any leading shape."""
+    logp = jax.nn.log_softmax(actor.apply(params, obs))
+    chosen = jnp.take_along_axis(logp, actions[..., None], axis=-1)[..., 0]
+    entropy = -jnp.sum(jnp.exp(logp) * logp, axis=-1)
+    return -jnp.mean(adv * chosen) - entropy_coef * jnp.mean(entropy)
+
+
+def a2c_step(
+    rollout_key: jax.Array,
+    critic_key: jax.Array,
+    env,
+    env_params,
+    runner: EnvRunner,
+    actor: MLP,
+    optimizer: optax.GradientTransformation,
+    actor_params,
+    actor_opt_state,
+    num_steps: int,
+    critic_step: Callable[[jax.Array, Transition], tuple[jax.Array, Any]],
+    entropy_coef: float,
+):
+    """One A2C update: collect ``num_steps`` steps with the actor, ``critic_step(key, traj) ->
+    (advantages [S, E], aux)`` (which also trains the critic), one optimizer step of the actor.
+    -> (runner, actor_params, actor_opt_state, traj, aux)."""
+    runner, traj = collect(rollout_key, env, env_params, runner, mlp_policy(actor, actor_params), num_steps)
+    adv, aux = critic_step(critic_key, traj)
+    grads = jax.grad(lambda p: policy_loss(actor, p, traj.obs, traj.action, adv, entropy_coef))(actor_params)
+    updates, actor_opt_state = optimizer.update(grads, actor_opt_state, actor_params)
+    return runner, optax.apply_updates(actor_params, updates), actor_opt_state, traj, aux
+
+
+# ----------------------------------------------------------------------------------------------
+# The A2C baseline.
+
+
+@dataclasses.dataclass(frozen=True)
+class A2CConfig(BaselineConfig):
+    """A2C settings; ``None`` fields take the env's zoo/default value (module docstring).
+
+    ``num_envs`` x ``rollout_steps`` (SB3's n_steps) env steps per update for ``total_steps`` per
+    seed; discount ``gamma``, ``gae_lambda``; RMSprop at ``lr`` (decay ``rms_decay``, eps
+    ``rms_eps`` outside the square root as in torch), gradient norm clip ``max_grad_norm``;
+    ``ent_coef``, ``vf_coef`` (critic loss weight), ``normalize_advantages``; ``hidden`` widths of
+    both MLPs."""
+
+    ZOO: ClassVar[dict[str, dict[str, Any]]] = {
+        "CartPole-v1": {"num_envs": 8, "total_steps": 500_000},
+        "Acrobot-v1": {"num_envs": 16, "total_steps": 500_000},
+        "MountainCar-v0": {"num_envs": 16, "total_steps": 1_000_000},
+    }
+    DEFAULTS: ClassVar[dict[str, Any]] = {"num_envs": 8, "total_steps": 1_000_000}
+
+    env: str = "CartPole-v1"
+    num_envs: int | None = None
+    rollout_steps: int = 5
+    total_steps: int | None = None
+    gamma: float = 0.99
+    gae_lambda: float = 1.0
+    lr: float = 7e-4
+    rms_decay: float = 0.99
+    rms_eps: float = 1e-5
+    max_grad_norm: float = 0.5
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    normalize_advantages: bool = False
+    hidden: tuple[int, ...] = (64, 64)
+
+    def validate(self, obs_dim: int | None = None) -> A2CConfig:
+        super().validate(obs_dim)
+        for name in ("gamma", "gae_lambda", "rms_decay"):
+            check_float(name, getattr(self, name), 0.0, 1.0)
+        for name in ("lr", "rms_eps", "max_grad_norm"):
+            check_float(name, getattr(self, name), 0.0, math.inf, low_open=True)
+        for name in ("ent_coef", "vf_coef"):
+            check_float(name, getattr(self, name), 0.0, math.inf)
+        check_bool("normalize_advantages", self.normalize_advantages)
+        check_hidden("hidden", self.hidden)
+        return self
+
+
+@struct.dataclass
+class A2CState:
+    runner: EnvRunner
+    actor_params: Any
+    actor_opt_state: Any
+    critic_params: Any
+    critic_opt_state: Any
+    key: jax.Array
+    update: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class A2CTrainer(BaselineTrainer):
+    @property
+    def actor(self) -> MLP:
+        return MLP(self.config.hidden, out=self.num_actions)
+
+    @property
+    def critic(self) -> MLP:
+        return MLP(self.config.hidden)
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        c = self.config
+        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm),
+                           optax.rmsprop(c.lr, decay=c.rms_decay, eps=c.rms_eps, eps_in_sqrt=False))
+
+    def init(self, key: jax.Array) -> A2CState:
+        env_key, actor_key, critic_key, key = jax.random.split(key, 4)
+        runner = reset_runner(env_key, self.env, self.env_params, self.config.num_envs)
+        actor_params = self.actor.init(actor_key, runner.obs)
+        critic_params = self.critic.init(critic_key, runner.obs)
+        opt = self.optimizer
+        return A2CState(runner, actor_params, opt.init(actor_params), critic_params, opt.init(critic_params),
+                        key, jnp.zeros((), jnp.int32))
+
+    def update(self, state: A2CState, _=None):
+        c = self.config
+        key, rollout_key, critic_key = jax.random.split(state.key, 3)
+        critic, opt = self.critic, self.optimizer
+
+        def critic_step(_key, traj):
+            values = critic.apply(state.critic_params, traj.obs)
+            next_values = critic.apply(state.critic_params, traj.next_obs)
+            adv, targets = adv_lib.advantages("gae", values, next_values, traj.reward, traj.terminated, traj.done,
+                                              c.gamma, c.gae_lambda)
+
+            def loss(p):
+                return c.vf_coef * jnp.mean((critic.apply(p, traj.obs) - targets) ** 2)
+
+            value_loss, grads = jax.value_and_grad(loss)(state.critic_params)
+            updates, opt_state = opt.update(grads, state.critic_opt_state, state.critic_params)
+            if c.normalize_advantages:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            return adv, (optax.apply_updates(state.critic_params, updates), opt_state, value_loss)
+
+        runner, actor_params, actor_opt_state, traj, (critic_params, critic_opt_state, value_loss) = a2c_step(
+            rollout_key, critic_key, self.env, self.env_params, state.runner, self.actor, opt,
+            state.actor_params, state.actor_opt_state, c.rollout_steps, critic_step, c.ent_coef,
+        )
+        probs = jnp.exp(traj.log_probs)
+        metrics = {
+            "env_steps": (state.update + 1) * c.steps_per_update,
+            "return_mean": recent_return(runner),
+            "value_loss": value_loss,
+            "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
+        }
+        state = A2CState(runner, actor_params, actor_opt_state, critic_params, critic_opt_state, key, state.update + 1)
+        return state, metrics
+
+    def greedy(self, state: A2CState, obs: jax.Array) -> jax.Array:
+        return jnp.argmax(self.actor.apply(state.actor_params, obs), axis=-1).astype(jnp.int32)
+
+
+def make_trainer(config: A2CConfig) -> A2CTrainer:
+    return build_trainer(A2CTrainer, A2CConfig, config)
+
+
+def make_train(config: A2CConfig):
+    """``train(key) -> (state, metrics)``, to ``jit``/``vmap`` over seeds."""
+    return make_train_fn(make_trainer(config))

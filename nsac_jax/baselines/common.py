@@ -1,0 +1,88 @@
+"""What the baselines share: per-env default tables (RL-Zoo values where the zoo has them), the
+config base class, and the trainer skeleton of the protocol in :mod:`nsac_jax.algos`."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from nsac_jax.configbase import ConfigBase, check_env, check_int
+
+
+def linear_schedule(start: float, fraction_done: jax.Array, end: float = 0.0) -> jax.Array:
+    """``start`` at progress 0 to ``end`` at progress 1 (clipped), as SB3's ``lin_<x>``."""
+    return start + (end - start) * jnp.clip(fraction_done, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig(ConfigBase):
+    """Base of the baseline configs. Fields left ``None`` take the value for ``env`` from the
+    class's ``ZOO`` table, else from its ``DEFAULTS`` (filled in at construction, so ``to_dict``
+    and ``config.json`` hold the resolved values); the result is validated at once."""
+
+    ZOO: ClassVar[dict[str, dict[str, Any]]] = {}
+    DEFAULTS: ClassVar[dict[str, Any]] = {}
+
+    def __post_init__(self):
+        preset = {**self.DEFAULTS, **self.ZOO.get(self.env, {})} if isinstance(self.env, str) else dict(self.DEFAULTS)
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) is None and f.name in preset:
+                object.__setattr__(self, f.name, preset[f.name])
+        self.validate()
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, self.total_steps // self.steps_per_update)
+
+    def validate(self, obs_dim: int | None = None):
+        """Raise ``ValueError`` naming the first bad field; returns self. Subclasses extend it."""
+        check_env(self.env)
+        for name in ("num_envs", "rollout_steps", "total_steps"):
+            check_int(name, getattr(self, name), 1)
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineTrainer:
+    """Skeleton of a baseline trainer: subclasses define ``init``, ``update`` and ``greedy``."""
+
+    config: Any
+    env: Any
+    env_params: Any
+    obs_dim: int
+    num_actions: int
+
+    def run(self, state, num_updates: int):
+        """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""
+        return jax.lax.scan(self.update, state, None, length=num_updates)
+
+    def policy_json(self, state, spec) -> dict | None:
+        """Neural baselines have no policy file format."""
+        return None
+
+
+def build_trainer(trainer_cls, config_cls, config):
+    """Type-check ``config``, make its env, validate against the env and build the trainer."""
+    if not isinstance(config, config_cls):
+        raise TypeError(f"config: expected a {config_cls.__name__}, got {type(config).__name__}")
+    env, env_params = envs.make(config.env)
+    spec = envs.spec(config.env)
+    config.validate(spec.obs_dim)
+    return trainer_cls(config, env, env_params, spec.obs_dim, spec.num_actions)
+
+
+def make_train_fn(trainer):
+    """``train(key) -> (final state, metrics [U])``: the whole run as one pure function."""
+
+    def train(key: jax.Array):
+        return trainer.run(trainer.init(key), trainer.config.num_updates)
+
+    return train

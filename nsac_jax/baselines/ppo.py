@@ -1,0 +1,196 @@
+"""PPO with MLP actor and critic (SB3's PPO / purejaxrl, in the JAX style of NSAC).
+
+One update: roll out ``num_envs`` (E) envs for ``rollout_steps`` (S) steps with the softmax
+policy (the same :func:`nsac_jax.rollout.collect` as NSAC), GAE(``gae_lambda``) advantages
+(:mod:`nsac_jax.advantages`), then ``num_epochs`` shuffled passes of minibatches of
+``minibatch_size`` samples (:func:`nsac_jax.critic.fit_minibatches`) of Adam on the clipped
+surrogate ``-min(r A, clip(r, 1 +- eps) A) + vf_coef (V - R)^2 - ent_coef H`` with advantages
+normalised per minibatch. E and S are the same fields as ``NSACConfig``'s, so the throughput
+benchmark can run both learners with the same rollout shape.
+
+Defaults per env (``PPOConfig.ZOO``, from rl-baselines3-zoo ``hyperparams/ppo.yml``; unlisted
+fields are SB3's PPO defaults: clip 0.2, vf_coef 0.5, max_grad_norm 0.5, Adam eps 1e-5, ent_coef 0,
+pi/vf nets 64x64 tanh):
+
+| env | E | S | minibatch | epochs | gamma | lambda | lr | clip | total_steps |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| CartPole-v1 | 8 | 32 | 256 | 20 | 0.98 | 0.8 | 1e-3 linear | 0.2 linear | 100k |
+| Acrobot-v1 (zoo: + VecNormalize) | 16 | 256 | 64 | 4 | 0.99 | 0.94 | 3e-4 | 0.2 | 1M |
+| MountainCar-v0 (zoo: + VecNormalize) | 16 | 16 | 64 | 4 | 0.99 | 0.98 | 3e-4 | 0.2 | 1M |
+| others (no zoo entry: SB3 defaults, vectorised) | 8 | 256 | 64 | 10 | 0.99 | 0.95 | 3e-4 | 0.2 | 1M |
+
+Deviations from SB3: no observation/reward normalisation; the linear schedules decay per
+optimizer step rather than per env step (the same line, sampled differently).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from nsac_jax import advantages as adv_lib
+from nsac_jax.baselines.a2c import mlp_policy
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
+from nsac_jax.critic import MLP, fit_minibatches
+from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
+
+SCHEDULES = ("constant", "linear")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig(BaselineConfig):
+    """PPO settings; ``None`` fields take the env's zoo/default value (module docstring).
+
+    ``num_envs`` x ``rollout_steps`` env steps per update, ``total_steps`` per seed;
+    ``num_epochs`` passes of minibatches of ``minibatch_size`` (SB3's batch_size); Adam at ``lr``
+    (``lr_schedule`` "constant" or "linear" to 0), clip range ``clip_range`` (``clip_schedule``),
+    ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantages``; ``hidden`` widths."""
+
+    ZOO: ClassVar[dict[str, dict[str, Any]]] = {
+        "CartPole-v1": dict(num_envs=8, rollout_steps=32, minibatch_size=256, num_epochs=20, gamma=0.98,
+                            gae_lambda=0.8, lr=1e-3, lr_schedule="linear", clip_range=0.2,
+                            clip_schedule="linear", total_steps=100_000),
+        "Acrobot-v1": dict(num_envs=16, rollout_steps=256, gae_lambda=0.94, num_epochs=4, total_steps=1_000_000),
+        "MountainCar-v0": dict(num_envs=16, rollout_steps=16, gae_lambda=0.98, num_epochs=4, total_steps=1_000_000),
+    }
+    DEFAULTS: ClassVar[dict[str, Any]] = dict(
+        num_envs=8, rollout_steps=256, minibatch_size=64, num_epochs=10, gamma=0.99, gae_lambda=0.95, lr=3e-4,
+        lr_schedule="constant", clip_range=0.2, clip_schedule="constant", total_steps=1_000_000,
+    )
+
+    env: str = "CartPole-v1"
+    num_envs: int | None = None
+    rollout_steps: int | None = None
+    total_steps: int | None = None
+    minibatch_size: int | None = None
+    num_epochs: int | None = None
+    gamma: float | None = None
+    gae_lambda: float | None = None
+    lr: float | None = None
+    lr_schedule: str | None = None
+    clip_range: float | None = None
+    clip_schedule: str | None = None
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    adam_eps: float = 1e-5
+    normalize_advantages: bool = True
+    hidden: tuple[int, ...] = (64, 64)
+
+    @property
+    def num_minibatches(self) -> int:
+        return max(1, self.steps_per_update // self.minibatch_size)
+
+    def validate(self, obs_dim: int | None = None) -> PPOConfig:
+        super().validate(obs_dim)
+        check_int("minibatch_size", self.minibatch_size, 1, self.num_envs * self.rollout_steps)
+        check_int("num_epochs", self.num_epochs, 1)
+        for name in ("gamma", "gae_lambda"):
+            check_float(name, getattr(self, name), 0.0, 1.0)
+        for name in ("lr", "clip_range", "max_grad_norm", "adam_eps"):
+            check_float(name, getattr(self, name), 0.0, math.inf, low_open=True)
+        for name in ("ent_coef", "vf_coef"):
+            check_float(name, getattr(self, name), 0.0, math.inf)
+        check_choice("lr_schedule", self.lr_schedule, SCHEDULES)
+        check_choice("clip_schedule", self.clip_schedule, SCHEDULES)
+        check_bool("normalize_advantages", self.normalize_advantages)
+        check_hidden("hidden", self.hidden)
+        return self
+
+
+@struct.dataclass
+class PPOState:
+    runner: EnvRunner
+    params: Any  # (actor params, critic params)
+    opt_state: Any
+    key: jax.Array
+    update: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOTrainer(BaselineTrainer):
+    @property
+    def actor(self) -> MLP:
+        return MLP(self.config.hidden, out=self.num_actions)
+
+    @property
+    def critic(self) -> MLP:
+        return MLP(self.config.hidden)
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        c = self.config
+        lr = c.lr
+        if c.lr_schedule == "linear":
+            lr = optax.linear_schedule(c.lr, 0.0, c.num_updates * c.num_epochs * c.num_minibatches)
+        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(lr, eps=c.adam_eps))
+
+    def init(self, key: jax.Array) -> PPOState:
+        env_key, actor_key, critic_key, key = jax.random.split(key, 4)
+        runner = reset_runner(env_key, self.env, self.env_params, self.config.num_envs)
+        params = (self.actor.init(actor_key, runner.obs), self.critic.init(critic_key, runner.obs))
+        return PPOState(runner, params, self.optimizer.init(params), key, jnp.zeros((), jnp.int32))
+
+    def loss(self, clip):
+        c, actor, critic = self.config, self.actor, self.critic
+
+        def loss_fn(params, batch):
+            obs, action, old_logp, adv, target = batch
+            logp_all = jax.nn.log_softmax(actor.apply(params[0], obs))
+            logp = jnp.take_along_axis(logp_all, action[:, None], axis=-1)[:, 0]
+            if c.normalize_advantages:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            ratio = jnp.exp(logp - old_logp)
+            surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * adv)
+            value_loss = jnp.mean((critic.apply(params[1], obs) - target) ** 2)
+            entropy = -jnp.mean(jnp.sum(jnp.exp(logp_all) * logp_all, axis=-1))
+            return -jnp.mean(surrogate) + c.vf_coef * value_loss - c.ent_coef * entropy
+
+        return loss_fn
+
+    def update(self, state: PPOState, _=None):
+        c = self.config
+        key, rollout_key, fit_key = jax.random.split(state.key, 3)
+        actor_params, critic_params = state.params
+        runner, traj = collect(rollout_key, self.env, self.env_params, state.runner,
+                               mlp_policy(self.actor, actor_params), c.rollout_steps)
+        values = self.critic.apply(critic_params, traj.obs)
+        next_values = self.critic.apply(critic_params, traj.next_obs)
+        adv, targets = adv_lib.advantages("gae", values, next_values, traj.reward, traj.terminated, traj.done,
+                                          c.gamma, c.gae_lambda)
+        n = c.steps_per_update
+        old_logp = jnp.take_along_axis(traj.log_probs, traj.action[..., None], axis=-1)[..., 0]
+        data = (traj.obs.reshape(n, self.obs_dim), traj.action.reshape(n), old_logp.reshape(n),
+                adv.reshape(n), targets.reshape(n))
+        clip = c.clip_range
+        if c.clip_schedule == "linear":
+            clip = linear_schedule(c.clip_range, state.update / c.num_updates)
+        params, opt_state, loss = fit_minibatches(fit_key, state.params, state.opt_state, self.optimizer,
+                                                  self.loss(clip), data, c.num_epochs, c.num_minibatches)
+        probs = jnp.exp(traj.log_probs)
+        metrics = {
+            "env_steps": (state.update + 1) * n,
+            "return_mean": recent_return(runner),
+            "loss": loss,
+            "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
+        }
+        return PPOState(runner, params, opt_state, key, state.update + 1), metrics
+
+    def greedy(self, state: PPOState, obs: jax.Array) -> jax.Array:
+        return jnp.argmax(self.actor.apply(state.params[0], obs), axis=-1).astype(jnp.int32)
+
+
+def make_trainer(config: PPOConfig) -> PPOTrainer:
+    return build_trainer(PPOTrainer, PPOConfig, config)
+
+
+def make_train(config: PPOConfig):
+    """``train(key) -> (state, metrics)``, to ``jit``/``vmap`` over seeds."""
+    return make_train_fn(make_trainer(config))
