@@ -76,7 +76,7 @@ def yearly_returns(env_id: str, key: jax.Array) -> dict[str, object]:
 
         def body(carry, k):
             obs, state, total = carry
-            obs, state, r, _, _, _ = env.step_env(k, state, policy(obs), params)
+            obs, state, r, _, _ = env.step_env(k, state, policy(obs), params)
             return (obs, state, total + r), None
 
         keys = jax.random.split(key, params.max_steps_in_episode)
