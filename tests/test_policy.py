@@ -75,8 +75,10 @@ def test_rounded_thresholds_are_short_and_only_as_short_as_the_sample_allows():
     # a sample value just above the threshold pins the rounding down to that gap
     tight = np.array([[0.0342193], [0.03422]], np.float32).repeat(3, axis=1)
     assert round_threshold(c, tight[:, 0]).holds(tight).tolist() == c.holds(tight).tolist()
-    # no sample on one side: the threshold stays exact
-    assert round_threshold(c, np.array([-1.0, -2.0], np.float32)) == c
+    # no sample on one side: it moves only towards the other side's nearest sample
+    one_sided = round_threshold(c, np.array([-1.0, -2.0], np.float32))
+    assert -1.0 <= one_sided.threshold <= c.threshold and one_sided.threshold == 0.0
+    assert round_threshold(c, np.zeros(0, np.float32)) == c
     text = RulePolicy("Test-v0", FEATURES, ACTIONS, [[Rule(1.0, (c,))], [], []]).rules_text(states=x)
     assert "alpha <= 0.034" in text and "no condition changes on 3000 states" in text
     assert "full float32 precision" in policy.rules_text()
