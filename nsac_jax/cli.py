@@ -8,11 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
-
-
-class UsageError(Exception):
-    """Bad user input: reported as one line, exit status 2."""
+from nsac_jax.errors import UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,6 +42,22 @@ def _non_negative(name):
     return parse
 
 
+VALUE_FLAGS_TAKING_NEGATIVES = ("--state", "--fixed")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--state -0.5,0.1`` -> ``--state=-0.5,0.1`` (argparse would read the value as a flag)."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in VALUE_FLAGS_TAKING_NEGATIVES and i + 1 < len(argv) and argv[i + 1].startswith("-") and not argv[i + 1].startswith("--"):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     from nsac_jax.algos import ALGOS
 
@@ -63,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--rules", type=_positive("--rules"), default=None, help="rules per action (default 12)")
     t.add_argument("--max-conditions", type=_positive("--max-conditions"), default=None, help="conditions per rule (default 3)")
     t.add_argument("--num-envs", type=_positive("--num-envs"), default=None, help="parallel envs per seed (default 8)")
-    t.add_argument("--rollout-steps", type=_positive("--rollout-steps"), default=None, help="steps per env per update (default 64)")
+    t.add_argument("--rollout-steps", type=_positive("--rollout-steps"), default=None, help="steps per env per update (default 128)")
     t.add_argument("--warm-start-steps", type=_non_negative("--warm-start-steps"), default=None, help="env steps of neural A2C warm start (default 0)")
     t.add_argument("--config", default=None, help="TOML file of NSACConfig fields (flags override it)")
     t.add_argument("--eval-episodes", type=_non_negative("--eval-episodes"), default=100, help="greedy evaluation episodes per seed (0 skips)")
@@ -221,15 +233,18 @@ def cmd_eval(args) -> None:
 
 
 def cmd_sinergym(args) -> None:
-    from envs.sinergym_setup import setup_worker_env
+    from envs.sinergym_setup import SinergymSetupError, setup_worker_env
 
-    path = setup_worker_env(args.python)
+    try:
+        path = setup_worker_env(args.python)
+    except SinergymSetupError as e:
+        raise UsageError(f"nsac sinergym setup: {e}") from None
     print(f"Sinergym worker environment ready: {path}")
 
 
 def main(argv=None) -> int:
     try:
-        argv = sys.argv[1:] if argv is None else list(argv)
+        argv = _join_negative_values(sys.argv[1:] if argv is None else list(argv))
         args = build_parser().parse_args(argv)
         args.explicit_flags = [a.split("=", 1)[0] for a in argv if a.startswith("--")]
         if args.command == "train":

@@ -31,7 +31,7 @@ class NSACConfig(ConfigBase):
     num_rules: int = 12
     max_conditions: int = 3
     num_envs: int = 8
-    rollout_steps: int = 64
+    rollout_steps: int = 128
     total_steps: int = 500_000
     gamma: float = 0.99
     gae_lambda: float = 0.95

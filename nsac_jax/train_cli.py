@@ -22,7 +22,7 @@ import numpy as np
 import envs
 from nsac_jax import checkpoint
 from nsac_jax.algos import ALGOS
-from nsac_jax.cli import UsageError
+from nsac_jax.errors import UsageError
 from nsac_jax.evaluate import episode_limit, evaluate
 from nsac_jax.files import write_bytes_atomic, write_json_atomic, write_text_atomic
 from nsac_jax.policy import RulePolicy

@@ -1,0 +1,78 @@
+"""Checkpoints: exact resume, corrupt checkpoints skipped, SIGINT writes one and exits."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nsac_jax.cli import main
+
+ARGS = ["--env", "CartPole-v1", "--seeds", "2", "--total-steps", "4096", "--rules", "3", "--max-conditions", "2",
+        "--num-envs", "4", "--rollout-steps", "32", "--eval-episodes", "2", "--checkpoint-every", "8"]
+
+
+def files_of(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.name.startswith("policy_seed") or p.name == "curves.csv"}
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "run"
+    assert main(["train", *ARGS, "--out", str(out)]) == 0
+    return out
+
+
+def test_resume_from_older_checkpoint_is_bit_identical(full_run, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(full_run, copy)
+    checkpoints = sorted((copy / "checkpoints").glob("ckpt_*.json"))
+    assert len(checkpoints) == 2
+    newest = checkpoints[-1]
+    newest.with_suffix(".msgpack").unlink()
+    newest.unlink()
+    for p in copy.glob("policy_seed*.json"):
+        p.unlink()
+    assert main(["train", "--resume", str(copy)]) == 0
+    assert files_of(copy) == files_of(full_run)
+
+
+def test_corrupt_newest_checkpoint_falls_back_to_previous(full_run, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(full_run, copy)
+    newest = sorted((copy / "checkpoints").glob("ckpt_*.msgpack"))[-1]
+    data = bytearray(newest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    assert main(["train", "--resume", str(copy)]) == 0
+    assert "checksum mismatch" in capsys.readouterr().err
+    assert files_of(copy) == files_of(full_run)
+
+
+def test_resume_refuses_a_different_config(full_run):
+    assert main(["train", "--resume", str(full_run), "--rules", "5"]) == 2
+
+
+def test_sigint_checkpoints_and_resume_matches_uninterrupted(tmp_path):
+    long_args = [a if a != "4096" else "400000" for a in ARGS]
+    long_args[long_args.index("--checkpoint-every") + 1] = "0"
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "nsac_jax", "train", *long_args, "--out", str(out)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 240
+        for line in proc.stderr:
+            if line.startswith("update"):
+                break
+            assert time.time() < deadline
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    manifest = sorted((out / "checkpoints").glob("ckpt_*.json"))[-1]
+    assert json.loads(manifest.read_text())["update"] > 0

@@ -1,0 +1,83 @@
+"""`nsac` end to end: the contract's output files, and bad input -> exit 2 with one line."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from nsac_jax.cli import main
+
+TINY = ["--total-steps", "2048", "--rules", "3", "--max-conditions", "2", "--num-envs", "4", "--rollout-steps", "32"]
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "nsac_jax", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_train_writes_every_contract_file(tmp_path):
+    out = tmp_path / "run"
+    result = run_cli("train", "--env", "CartPole-v1", "--seeds", "2", *TINY, "--eval-episodes", "3", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "update" in result.stderr and "steps/s" in result.stderr  # progress lines
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("env", "algo", "seeds", "total_env_steps", "compile_seconds", "train_seconds", "env_steps_per_second",
+                "final_return_mean", "final_return_std", "final_return_per_seed", "complexity", "jax_version", "devices"):
+        assert key in summary, key
+    assert summary["algo"] == "nsac" and summary["seeds"] == 2 and len(summary["final_return_per_seed"]) == 2
+    assert set(summary["complexity"]) >= {"rules", "conditions", "parameters"}
+    rows = (out / "curves.csv").read_text().splitlines()
+    assert rows[0] == "seed,update,env_steps,return_mean" and len(rows) == 1 + 2 * (2048 // 128)
+    assert (out / "curves.png").stat().st_size > 1000
+    config = json.loads((out / "config.json").read_text())
+    assert config["num_rules"] == 3 and config["env"] == "CartPole-v1"
+    for i in range(2):
+        policy = json.loads((out / f"policy_seed{i}.json").read_text())
+        assert policy["format"] == "nsac-policy/1" and policy["env"] == "CartPole-v1"
+
+
+def test_eval_zero_episodes_gives_null_returns(tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", "--env", "CartPole-v1", "--seeds", "2", *TINY, "--eval-episodes", "0", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["final_return_mean"] is None and summary["final_return_per_seed"] is None
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["train", "--rules", "0"], "--rules"),
+    (["train", "--seeds", "-1"], "--seeds"),
+    (["train", "--env", "MountainCar-v0", "--max-conditions", "99"], "max_conditions"),
+    (["train", "--env", "NoSuchEnv-v9"], "NoSuchEnv-v9"),
+    (["train", "--algo", "sarsa"], "sarsa"),
+    (["train", "--total-steps", "ten"], "--total-steps"),
+    (["rules", "--policy", "/nonexistent/policy.json"], "policy"),
+])
+def test_bad_input_exits_2_with_one_line(args, needle, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err
+
+
+def test_bad_input_from_the_console_entry_point_has_no_traceback():
+    result = run_cli("train", "--env", "MountainCar-v0", "--max-conditions", "99")
+    assert result.returncode == 2 and "max_conditions" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_bad_config_file(tmp_path, capsys):
+    bad_key = tmp_path / "a.toml"
+    bad_key.write_text("num_rulez = 3\n")
+    bad_type = tmp_path / "b.toml"
+    bad_type.write_text('num_rules = "many"\n')
+    for path, needle in ((bad_key, "num_rulez"), (bad_type, "num_rules")):
+        assert main(["train", "--config", str(path), "--out", str(tmp_path / "x")]) == 2
+        assert needle in capsys.readouterr().err
+
+
+def test_help_lists_flags_with_defaults():
+    result = run_cli("train", "--help")
+    assert result.returncode == 0
+    for flag in ("--env", "--algo", "--seeds", "--total-steps", "--rules", "--max-conditions", "--num-envs", "--rollout-steps",
+                 "--warm-start-steps", "--config", "--eval-episodes", "--checkpoint-every", "--resume", "--devices", "--seed", "--out"):
+        assert flag in result.stdout, flag
+    assert "default" in result.stdout
