@@ -16,27 +16,16 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive(name):
+def _int_at_least(low: int):
+    """argparse type: an integer >= ``low``."""
+
     def parse(text):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-        return value
-
-    return parse
-
-
-def _non_negative(name):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
         return value
 
     return parse
@@ -70,26 +59,26 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     t.add_argument("--env", default="CartPole-v1", help="environment id (see `nsac envs`)")
     t.add_argument("--algo", default="nsac", help=f"learner: {'|'.join(ALGOS)}")
-    t.add_argument("--seeds", type=_positive("--seeds"), default=1, help="number of seeds, vmapped in one compiled run")
-    t.add_argument("--total-steps", type=_positive("--total-steps"), default=None, help="env steps per seed (default: the env preset's)")
-    t.add_argument("--rules", type=_positive("--rules"), default=None, help="rules per action (default 12)")
-    t.add_argument("--max-conditions", type=_positive("--max-conditions"), default=None, help="conditions per rule (default 3)")
-    t.add_argument("--num-envs", type=_positive("--num-envs"), default=None, help="parallel envs per seed (default 8)")
-    t.add_argument("--rollout-steps", type=_positive("--rollout-steps"), default=None, help="steps per env per update (default 128)")
-    t.add_argument("--warm-start-steps", type=_non_negative("--warm-start-steps"), default=None, help="env steps of neural A2C warm start (default 0)")
+    t.add_argument("--seeds", type=_int_at_least(1), default=1, help="number of seeds, vmapped in one compiled run")
+    t.add_argument("--total-steps", type=_int_at_least(1), default=None, help="env steps per seed (default: the env preset's)")
+    t.add_argument("--rules", type=_int_at_least(1), default=None, help="rules per action (default 12)")
+    t.add_argument("--max-conditions", type=_int_at_least(1), default=None, help="conditions per rule (default 3)")
+    t.add_argument("--num-envs", type=_int_at_least(1), default=None, help="parallel envs per seed (default 8)")
+    t.add_argument("--rollout-steps", type=_int_at_least(1), default=None, help="steps per env per update (default 128)")
+    t.add_argument("--warm-start-steps", type=_int_at_least(0), default=None, help="env steps of neural A2C warm start (default 0)")
     t.add_argument("--config", default=None, help="TOML file of NSACConfig fields (flags override it)")
-    t.add_argument("--eval-episodes", type=_non_negative("--eval-episodes"), default=100, help="greedy evaluation episodes per seed (0 skips)")
-    t.add_argument("--checkpoint-every", type=_non_negative("--checkpoint-every"), default=0, help="save a checkpoint every U updates (0: never)")
+    t.add_argument("--eval-episodes", type=_int_at_least(0), default=100, help="greedy evaluation episodes per seed (0 skips)")
+    t.add_argument("--checkpoint-every", type=_int_at_least(0), default=0, help="save a checkpoint every U updates (0: never)")
     t.add_argument("--resume", default=None, help="continue the run saved in this folder")
-    t.add_argument("--devices", type=_positive("--devices"), default=None, help="devices to shard seeds over (default: all local)")
-    t.add_argument("--seed", type=_non_negative("--seed"), default=0, help="base seed S0; seed i's stream depends on S0 and i only")
+    t.add_argument("--devices", type=_int_at_least(1), default=None, help="devices to shard seeds over (default: all local)")
+    t.add_argument("--seed", type=_int_at_least(0), default=0, help="base seed S0; seed i's stream depends on S0 and i only")
     t.add_argument("--out", default="runs/latest", help="output folder")
 
     e = sub.add_parser("eval", help="evaluate a policy file greedily", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     e.add_argument("--policy", required=True, help="policy file (nsac-policy/1 JSON)")
     e.add_argument("--env", required=True, help="environment id")
-    e.add_argument("--episodes", type=_positive("--episodes"), default=100, help="episodes")
-    e.add_argument("--seed", type=_non_negative("--seed"), default=0, help="seed")
+    e.add_argument("--episodes", type=_int_at_least(1), default=100, help="episodes")
+    e.add_argument("--seed", type=_int_at_least(0), default=0, help="seed")
     e.add_argument("--json", action="store_true", help="print JSON")
 
     r = sub.add_parser("rules", help="print the rules of a policy file", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -97,9 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--raw", action="store_true", help="print the exact stored rules instead of the simplified form")
     r.add_argument("--states", default=None, help="state sample (.npy [N, d], or .csv one state a line) on which the "
                    "rounded thresholds must decide exactly as the stored ones; also used by --plot")
-    r.add_argument("--visited", type=_non_negative("--visited"), default=0, help="use this many states visited by the "
+    r.add_argument("--visited", type=_int_at_least(0), default=0, help="use this many states visited by the "
                    "stochastic policy in its env as the sample (0: none, but --plot without --states uses 2000)")
-    r.add_argument("--seed", type=_non_negative("--seed"), default=0, help="seed of the --visited episodes")
+    r.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the --visited episodes")
     r.add_argument("--plot", default=None, help="also write region, contribution and (HVAC) setpoint plots to this folder")
     r.add_argument("--features", default=None, help="the two features of the region plot, e.g. position,velocity "
                    "(default: the two most used)")
