@@ -18,7 +18,8 @@ class NSACConfig(ConfigBase):
     Rollouts: ``num_envs`` environments x ``rollout_steps`` steps per update, for
     ``total_steps`` env steps per seed. Advantages: ``advantage`` "gae" (with ``gae_lambda``)
     or "td0" (the paper's TD error), discount ``gamma``, optionally normalised per batch.
-    Critic: MLP with ``critic_hidden`` units, Adam at ``critic_lr``, ``critic_epochs`` passes of
+    Critic: MLP with ``critic_hidden`` units (inputs normalised by running statistics when
+    ``normalize_critic_obs``), Adam at ``critic_lr``, ``critic_epochs`` passes of
     ``critic_minibatches`` minibatches per update. Actor: ``num_rules`` rules per action of at most
     ``max_conditions`` conditions, thresholds at ``num_thresholds`` batch quantiles per feature,
     ``search`` "greedy" or "beam" (``beam_width``), ``newton_steps`` damped Newton steps on the
@@ -37,6 +38,7 @@ class NSACConfig(ConfigBase):
     gae_lambda: float = 0.95
     advantage: str = "gae"
     normalize_advantages: bool = True
+    normalize_critic_obs: bool = False
     critic_hidden: tuple[int, ...] = (64, 64)
     critic_lr: float = 2.5e-3
     critic_epochs: int = 5
@@ -87,7 +89,7 @@ class NSACConfig(ConfigBase):
         check_choice("advantage", self.advantage, ADVANTAGES)
         check_choice("search", self.search, SEARCHES)
         check_hidden("critic_hidden", self.critic_hidden)
-        for name in ("normalize_advantages", "replacement"):
+        for name in ("normalize_advantages", "normalize_critic_obs", "replacement"):
             check_bool(name, getattr(self, name))
         check_env(self.env)
         if self.num_envs * self.rollout_steps < self.critic_minibatches:

@@ -24,6 +24,7 @@ from nsac_jax import advantages as adv_lib
 from nsac_jax import boosting, propositions
 from nsac_jax.config import NSACConfig
 from nsac_jax.critic import MLP, fit_minibatches, value_loss
+from nsac_jax.normalize import RunningStats, init_stats, normalize, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 from nsac_jax.rules import RuleEnsemble, empty_ensemble, greedy_actions, log_probs, sample_actions
 from nsac_jax.warm_start import warm_start
@@ -50,6 +51,7 @@ class TrainState:
     ensemble: RuleEnsemble
     critic_params: Any
     critic_opt_state: Any
+    obs_stats: RunningStats
     key: jax.Array
     update: jax.Array
 
@@ -101,6 +103,7 @@ class Trainer:
             ensemble=empty_ensemble(self.num_actions, c.num_rules, c.max_conditions),
             critic_params=critic_params,
             critic_opt_state=self.optimizer.init(critic_params),
+            obs_stats=init_stats(self.obs_dim),
             key=key,
             update=jnp.zeros((), jnp.int32),
         )
@@ -109,14 +112,21 @@ class Trainer:
         return state
 
     def critic_update(self, key, state: TrainState, traj):
-        """Advantages from the current critic, then the critic's epochs. -> (advantages [S, E], state, loss)."""
+        """Advantages from the current critic, then the critic's epochs. -> (advantages [S, E], state, loss).
+
+        With ``normalize_critic_obs`` the critic sees observations normalised by running statistics
+        (updated with this rollout first); the rule actor always sees raw observations."""
         c = self.config
-        values = self.critic.apply(state.critic_params, traj.obs)
-        next_values = self.critic.apply(state.critic_params, traj.next_obs)
+        obs, next_obs = traj.obs, traj.next_obs
+        if c.normalize_critic_obs:
+            state = state.replace(obs_stats=update_stats(state.obs_stats, obs.reshape(-1, self.obs_dim)))
+            obs, next_obs = normalize(state.obs_stats, obs), normalize(state.obs_stats, next_obs)
+        values = self.critic.apply(state.critic_params, obs)
+        next_values = self.critic.apply(state.critic_params, next_obs)
         adv, targets = adv_lib.advantages(
             c.advantage, values, next_values, traj.reward, traj.terminated, traj.done, c.gamma, c.gae_lambda
         )
-        data = (traj.obs.reshape(-1, self.obs_dim), targets.reshape(-1))
+        data = (obs.reshape(-1, self.obs_dim), targets.reshape(-1))
         params, opt_state, loss = fit_minibatches(
             key, state.critic_params, state.critic_opt_state, self.optimizer, value_loss(self.critic),
             data, c.critic_epochs, c.critic_minibatches,

@@ -1,0 +1,40 @@
+"""Running mean/variance of observations (parallel Welford), to normalise the critic's inputs."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+CLIP = 10.0
+
+
+@struct.dataclass
+class RunningStats:
+    """count [], mean [d], m2 [d] (sum of squared deviations)."""
+
+    count: jax.Array
+    mean: jax.Array
+    m2: jax.Array
+
+
+def init_stats(dim: int) -> RunningStats:
+    return RunningStats(jnp.zeros((), jnp.float32), jnp.zeros(dim, jnp.float32), jnp.zeros(dim, jnp.float32))
+
+
+def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
+    """Merge a batch x [n, d] into the statistics."""
+    n = jnp.asarray(x.shape[0], jnp.float32)
+    batch_mean = x.mean(axis=0)
+    batch_m2 = jnp.sum((x - batch_mean) ** 2, axis=0)
+    total = stats.count + n
+    delta = batch_mean - stats.mean
+    mean = stats.mean + delta * n / total
+    m2 = stats.m2 + batch_m2 + delta**2 * stats.count * n / total
+    return RunningStats(total, mean, m2)
+
+
+def normalize(stats: RunningStats, x: jax.Array) -> jax.Array:
+    """``clip((x - mean) / std, -10, 10)``; features with no spread yet are only centred."""
+    var = stats.m2 / jnp.maximum(stats.count, 1.0)
+    return jnp.clip((x - stats.mean) / jnp.sqrt(var + 1e-8), -CLIP, CLIP)
