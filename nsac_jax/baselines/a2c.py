@@ -34,7 +34,7 @@ import optax
 from flax import struct
 
 from nsac_jax import advantages as adv_lib
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, make_train_fn
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, make_train_fn
 from nsac_jax.configbase import check_bool, check_float, check_hidden
 from nsac_jax.critic import MLP
 from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, reset_runner
@@ -201,6 +201,7 @@ class A2CTrainer(BaselineTrainer):
             "return_mean": recent_return(runner),
             "value_loss": value_loss,
             "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
+            "finite": all_finite(actor_params, critic_params),
         }
         state = A2CState(runner, actor_params, actor_opt_state, critic_params, critic_opt_state, key, state.update + 1)
         return state, metrics

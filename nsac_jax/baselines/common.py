@@ -13,6 +13,12 @@ import envs
 from nsac_jax.configbase import ConfigBase, check_env, check_int
 
 
+def all_finite(*trees) -> jax.Array:
+    """True when every leaf of every tree is finite (the ``finite`` metric ``run_training`` checks)."""
+    leaves = [leaf for tree in trees for leaf in jax.tree.leaves(tree)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
 def linear_schedule(start: float, fraction_done: jax.Array, end: float = 0.0) -> jax.Array:
     """``start`` at progress 0 to ``end`` at progress 1 (clipped), as SB3's ``lin_<x>``."""
     return start + (end - start) * jnp.clip(fraction_done, 0.0, 1.0)

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
 from nsac_jax.configbase import check_float, check_hidden, check_int
 from nsac_jax.critic import MLP
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
@@ -228,6 +228,7 @@ class DQNTrainer(BaselineTrainer):
             "return_mean": recent_return(runner),
             "loss": loss,
             "epsilon": eps,
+            "finite": all_finite(new_params),
         }
         state = DQNState(runner, new_params, target_params, opt_state, replay, key, state.update + 1)
         return state, metrics

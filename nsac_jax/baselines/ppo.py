@@ -36,7 +36,7 @@ from flax import struct
 
 from nsac_jax import advantages as adv_lib
 from nsac_jax.baselines.a2c import mlp_policy
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
 from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
 from nsac_jax.critic import MLP, fit_minibatches
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
@@ -180,6 +180,7 @@ class PPOTrainer(BaselineTrainer):
             "return_mean": recent_return(runner),
             "loss": loss,
             "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
+            "finite": all_finite(params),
         }
         return PPOState(runner, params, opt_state, key, state.update + 1), metrics
 

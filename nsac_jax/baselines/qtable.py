@@ -47,7 +47,7 @@ from flax import struct
 
 import envs
 
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
 from nsac_jax.configbase import check_choice, check_float, check_int
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
@@ -241,6 +241,7 @@ class QTableTrainer(BaselineTrainer):
             "return_mean": recent_return(runner),
             "td_error": td.mean(),
             "epsilon": eps,
+            "finite": all_finite(q),
         }
         return QTableState(runner, q, visits, key, state.update + 1), metrics
 

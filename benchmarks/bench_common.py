@@ -1,0 +1,113 @@
+"""Shared by table1.py and ablation.py: run one cell (a config, N seeds) through the same
+``run_training`` and greedy evaluation as ``nsac train``, and a resumable result store."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from envs import blackjack, hvac
+from nsac_jax.algos import ALGOS
+from nsac_jax.files import write_json_atomic
+from nsac_jax.policy import RulePolicy
+from nsac_jax.presets import preset
+from nsac_jax.train_cli import evaluate_states, run_training
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def register_short_hvac(num_days: int) -> dict[str, str]:
+    """Register ``HVAC-<n>Zone-v0-<d>d`` (the surrogates with ``num_days``-day episodes) in this
+    process; -> {full id: short id}."""
+    ids = {}
+    for zones in (1, 5):
+        full, short = f"HVAC-{zones}Zone-v0", f"HVAC-{zones}Zone-v0-{num_days}d"
+
+        def factory(zones=zones):
+            env = hvac.HVACEnv(zones)
+            return env, env.default_params.replace(max_steps_in_episode=num_days * hvac.STEPS_PER_DAY)
+
+        envs.register(short, factory, hvac.feature_names(zones), hvac.ACTION_NAMES)
+        ids[full] = short
+    return ids
+
+
+def make_config(algo: str, env_id: str, total_steps: int, **overrides):
+    """The learner's config for ``env_id`` as ``nsac train`` resolves it (NSAC: the env's preset),
+    with ``total_steps`` and ``overrides``."""
+    base = env_id.split("-v0-")[0] + "-v0" if "-v0-" in env_id else env_id
+    values = {"env": env_id, **(preset(base) if algo == "nsac" else {}), **overrides, "total_steps": total_steps}
+    return ALGOS[algo].config_cls.from_dict(values)
+
+
+def blackjack_exact_values(trainer, states) -> np.ndarray:
+    """Exact expected return (DP over the infinite deck) of each seed's greedy policy."""
+    grid = np.stack(np.meshgrid(np.arange(22), np.arange(11), np.arange(2), indexing="ij"), -1).reshape(-1, 3)
+    hits = jax.jit(jax.vmap(trainer.greedy, in_axes=(0, None)))(states, jnp.asarray(grid, jnp.float32))
+    params = trainer.env_params
+    return np.array([blackjack.policy_value(params, np.asarray(h).reshape(blackjack.POLICY_SHAPE)) for h in hits])
+
+
+def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack: bool = False) -> dict:
+    """Train ``seeds`` seeds (vmapped), evaluate greedily; -> the cell's record."""
+    start = time.perf_counter()
+    outcome = run_training(config, seeds, 0, log, algo)
+    trainer, state = outcome.trainer, outcome.state
+    if exact_blackjack:
+        per_seed = blackjack_exact_values(trainer, state)
+        evaluation = "exact expected return of the greedy policy (DP)"
+    else:
+        per_seed = evaluate_states(trainer, state, 0, episodes).mean(axis=1)
+        evaluation = f"{episodes} greedy episodes per seed"
+    record = {
+        "algo": algo, "env": config.env, "seeds": seeds,
+        "env_steps_per_seed": int(outcome.metrics["env_steps"][0, -1]),
+        "return_mean": float(np.mean(per_seed)), "return_std": float(np.std(per_seed)),
+        "return_per_seed": [float(v) for v in per_seed], "evaluation": evaluation,
+        "compile_seconds": outcome.compile_seconds, "train_seconds": outcome.train_seconds,
+        "env_steps_per_second": outcome.env_steps_per_second,
+        "config": config.to_dict(), "jax_version": jax.__version__,
+    }
+    if algo == "nsac":
+        spec = envs.spec(config.env)
+        params = [RulePolicy.from_ensemble(jax.tree.map(lambda leaf: leaf[i], state.ensemble), spec).complexity()["parameters"]
+                  for i in range(seeds)]
+        record["parameters_mean"] = float(np.mean(params))
+    record["wall_seconds"] = time.perf_counter() - start
+    return record
+
+
+class Store:
+    """Cells in one JSON file; a cell is reused when its ``settings`` match (resumable runs)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.data = json.loads(path.read_text()) if path.exists() else {"cells": {}}
+
+    def get(self, key: str, settings: dict) -> dict | None:
+        cell = self.data["cells"].get(key)
+        return cell if cell is not None and cell.get("settings") == settings else None
+
+    def put(self, key: str, settings: dict, record: dict) -> None:
+        self.data["cells"][key] = {**record, "settings": settings}
+        write_json_atomic(self.path, self.data)
+
+    def meta(self, **values) -> None:
+        self.data.update(values)
+        write_json_atomic(self.path, self.data)
+
+
+def fmt(mean: float | None, std: float | None = None, digits: int = 2) -> str:
+    if mean is None:
+        return "—"
+    big = abs(mean) >= 1e4
+    m = f"{mean:,.0f}" if big else f"{mean:.{digits}f}"
+    if std is None:
+        return m
+    return f"{m} ± {std:,.0f}" if big else f"{m} ± {std:.{digits}f}"

@@ -1,0 +1,166 @@
+"""The NSAC paper's Table 1 from this package: every learner on every environment, N seeds each.
+
+    python benchmarks/table1.py [--quick] [--seeds 10] [--envs ...] [--algos ...] [--episodes 100]
+
+Learners: ``qtable``, ``dqn``, ``a2c``, ``ppo`` (RL-Zoo defaults per env where the zoo has
+them, see nsac_jax/baselines/) and ``nsac`` (its per-env preset), each trained by the same
+``run_training`` as ``nsac train`` with the seeds vmapped, then evaluated greedily: the mean
+return of ``--episodes`` episodes per seed (HVAC: 5 one-year episodes), and on Blackjack-v1 the
+exact expected return of the greedy policy (dynamic programming over the infinite deck).
+Budgets (env steps per seed): CartPole-v1 500k, Acrobot-v1 and MountainCar-v0 1M, Blackjack-v1
+1M, Postman-v0 2M, HVAC surrogates 20 simulated years (700,800).
+
+Writes ``benchmarks/results/table1.json`` and ``table1.md`` (``table1_quick.*`` with
+``--quick``): mean ± std over seeds per cell, the best of each row in bold, the optimal value
+where one is known (Blackjack, Postman), the paper's own numbers (quoted; only those listed in
+/work/shared/REFERENCE.md are filled in), and each cell's wall time. A cell already in the JSON
+with the same settings is not recomputed, so an interrupted run resumes where it stopped.
+
+``--quick``: 2 seeds, 16k env steps (HVAC: 7-day episodes, 8k steps), 10 evaluation episodes,
+on CartPole-v1, Blackjack-v1 and HVAC-1Zone-v0 only: a smoke test of every learner and every
+kind of env (classic control, integer observations, HVAC) in a few minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+
+from bench_common import RESULTS, Store, fmt, make_config, register_short_hvac, run_cell
+from envs import blackjack, postman
+from nsac_jax.files import write_text_atomic
+
+ALGOS = ("qtable", "dqn", "a2c", "ppo", "nsac")
+ALGO_NAMES = {"qtable": "Q-table", "dqn": "DQN", "a2c": "A2C", "ppo": "PPO", "nsac": "NSAC"}
+BUDGETS = {
+    "CartPole-v1": 500_000, "Acrobot-v1": 1_000_000, "MountainCar-v0": 1_000_000, "Blackjack-v1": 1_000_000,
+    "Postman-v0": 2_000_000, "HVAC-1Zone-v0": 20 * 35_040, "HVAC-5Zone-v0": 20 * 35_040,
+}
+QUICK_ENVS = ("CartPole-v1", "Blackjack-v1", "HVAC-1Zone-v0")
+QUICK_STEPS, QUICK_HVAC_STEPS, QUICK_HVAC_DAYS = 16_384, 8_192, 7
+
+PAPER_COLUMNS = ("Q-table", "DQN", "A2C", "PPO", "SDSAC", "SACBBF", "Rainbow", "SYMPOL", "pi_affine-D", "D-SDT", "NSAC")
+# The paper's Table 1 (its own numbers) as far as REFERENCE.md lists them; the rest are not available here.
+PAPER = {
+    "MountainCar-v0": {"DQN": (-135.07, None), "NSAC": (-132.25, 16.08)},
+    "Acrobot-v1": {"PPO": (-82.63, None), "SYMPOL": (-80.02, None), "NSAC": (-87.71, 6.95)},
+    "CartPole-v1": {"SYMPOL": (500.0, None), "NSAC": (499.14, 1.91)},
+    "Blackjack-v1": {"NSAC": (0.06, 0.01)},
+    "Postman-v0": {"Q-table": (35.24, None), "NSAC": (27.14, 3.38)},
+    "HVAC-1Zone-v0": {"NSAC": (-1_251_321.0, None)},
+    "HVAC-5Zone-v0": {"NSAC": (-1_463_601.0, None)},
+}
+PAPER_NOTES = [
+    "Blackjack-v1: the paper reports -0.06 for most other columns (not itemised in REFERENCE.md) and +0.06 ± 0.01 "
+    "for NSAC; a positive expected return is impossible under gymnasium's Blackjack-v1 rules (sab=True).",
+    "HVAC: the paper's numbers are yearly returns of real Sinergym/EnergyPlus; ours are the jittable surrogates "
+    "(same observation, action and reward design, different simulator): compare within our rows only.",
+    "Postman: the paper's Postman task is not specified to the letter; ours is envs/postman.py (5x5 grid, 3 letters).",
+]
+
+
+def optimal_values(store: Store, env_ids) -> dict:
+    """Optimal expected returns (Blackjack: exact DP; Postman: exact DP averaged over 1000 layouts), cached."""
+    cached = dict(store.data.get("optimal", {}))
+    for env_id in env_ids:
+        if env_id in cached:
+            continue
+        if env_id == "Blackjack-v1":
+            cached[env_id] = blackjack.optimal_policy_value(blackjack.EnvParams(sab=True, natural=False))[0]
+        elif env_id == "Postman-v0":
+            cached[env_id] = postman.optimal_return(postman.EnvParams(), jax.random.key(0), 1000)
+    store.meta(optimal=cached)
+    return cached
+
+
+def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict) -> str:
+    cells = store.data["cells"]
+    optimal = store.data.get("optimal", {})
+    title = "Table 1 (quick smoke-test settings: not comparable to the paper)" if quick else "Table 1, reproduced"
+    lines = [f"# {title}", "",
+             "Greedy return, mean ± std over seeds (Blackjack: exact expected return of the greedy policy). "
+             "Best of each row in bold (higher is better). Written by benchmarks/table1.py.", ""]
+    lines += ["| env | steps/seed | seeds | " + " | ".join(ALGO_NAMES[a] for a in algos) + " | optimal |",
+              "|---" * (len(algos) + 4) + "|"]
+    for env_id in env_ids:
+        run_id = short_ids.get(env_id, env_id)
+        recs = [cells.get(f"{run_id}|{a}") for a in algos]
+        means = [r["return_mean"] for r in recs if r]
+        best = max(means) if means else None
+        row = []
+        for r in recs:
+            if not r:
+                row.append("—")
+                continue
+            text = fmt(r["return_mean"], r["return_std"], 3 if env_id == "Blackjack-v1" else 2)
+            row.append(f"**{text}**" if r["return_mean"] == best else text)
+        any_rec = next((r for r in recs if r), None)
+        label = env_id + (f" ({QUICK_HVAC_DAYS}-day episodes)" if run_id != env_id else "")
+        steps = f"{any_rec['env_steps_per_seed']:,}" if any_rec else "—"
+        seeds = str(any_rec["seeds"]) if any_rec else "—"
+        opt = optimal.get(env_id)
+        lines.append(f"| {label} | {steps} | {seeds} | " + " | ".join(row) + f" | {fmt(opt, None, 4) if opt is not None else '—'} |")
+    lines += ["", "## Wall time per cell (s: compile + train + evaluation, all seeds together)", "",
+              "| env | " + " | ".join(ALGO_NAMES[a] for a in algos) + " |", "|---" * (len(algos) + 1) + "|"]
+    for env_id in env_ids:
+        run_id = short_ids.get(env_id, env_id)
+        recs = [cells.get(f"{run_id}|{a}") for a in algos]
+        lines.append(f"| {env_id} | " + " | ".join(f"{r['wall_seconds']:.0f}" if r else "—" for r in recs) + " |")
+    total = sum(r["wall_seconds"] for r in cells.values())
+    lines += ["", f"Total wall time of the cells in this file: {total / 60:.1f} min.", "",
+              "## The paper's Table 1 (quoted, its own numbers; — = not available in REFERENCE.md)", "",
+              "| env | " + " | ".join(PAPER_COLUMNS) + " |", "|---" * (len(PAPER_COLUMNS) + 1) + "|"]
+    for env_id in env_ids:
+        paper = PAPER.get(env_id, {})
+        lines.append(f"| {env_id} | " + " | ".join(fmt(*paper[c]) if c in paper else "—" for c in PAPER_COLUMNS) + " |")
+    lines += [""] + [f"- {note}" for note in PAPER_NOTES]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="small smoke-test version (default: off)")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 10; --quick 2)")
+    parser.add_argument("--envs", nargs="+", default=None, help=f"subset of {', '.join(BUDGETS)}")
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS, help="learners (default: all)")
+    parser.add_argument("--episodes", type=int, default=None, help="greedy evaluation episodes per seed (default 100; --quick 10)")
+    args = parser.parse_args(argv)
+    env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)
+    unknown = [e for e in env_ids if e not in BUDGETS]
+    if unknown:
+        print(f"table1.py: --envs: unknown {unknown}; valid: {', '.join(BUDGETS)}", file=sys.stderr)
+        return 2
+    seeds = args.seeds or (2 if args.quick else 10)
+    episodes = args.episodes or (10 if args.quick else 100)
+    short_ids = register_short_hvac(QUICK_HVAC_DAYS) if args.quick else {}
+    store = Store(RESULTS / ("table1_quick.json" if args.quick else "table1.json"))
+    optimal_values(store, [e for e in env_ids if not args.quick or e == "Blackjack-v1"])
+    started = time.perf_counter()
+    for env_id in env_ids:
+        run_id = short_ids.get(env_id, env_id)
+        budget = (QUICK_HVAC_STEPS if env_id.startswith("HVAC") else QUICK_STEPS) if args.quick else BUDGETS[env_id]
+        cell_episodes = episodes if not env_id.startswith("HVAC") or args.quick else 5
+        for algo in args.algos:
+            key = f"{run_id}|{algo}"
+            settings = {"seeds": seeds, "total_steps": budget, "episodes": cell_episodes}
+            if store.get(key, settings):
+                print(f"[{key}] done already, skipped", flush=True)
+                continue
+            config = make_config(algo, run_id, budget)
+            record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
+                              exact_blackjack=env_id == "Blackjack-v1")
+            store.put(key, settings, record)
+            print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
+    store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])
+    text = markdown(store, env_ids, args.algos, args.quick, short_ids)
+    write_text_atomic(RESULTS / ("table1_quick.md" if args.quick else "table1.md"), text)
+    print(text)
+    print(f"this invocation: {(time.perf_counter() - started) / 60:.1f} min", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,128 @@
+"""Baselines (A2C, PPO, DQN, Q-table): each learns a small task on a tiny budget through
+``nsac train --algo X`` (which writes the contract's files and evaluates with the one shared
+greedy evaluation), configs validate eagerly with RL-Zoo defaults per env, the Q-table file
+format round-trips, and the NSAC warm start runs the A2C update of the baseline."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs import blackjack
+from nsac_jax import cli
+from nsac_jax.algos import ALGOS
+from nsac_jax.baselines import a2c, dqn, ppo, qtable
+from nsac_jax.evaluate import evaluate
+
+# (algo, env, total steps, TOML overrides, threshold on the mean greedy return). The uniform
+# random policy scores about 22 on CartPole-v1.
+CASES = [
+    ("a2c", "CartPole-v1", 20_000, "", 100.0),
+    ("ppo", "CartPole-v1", 20_000, "", 150.0),
+    ("dqn", "CartPole-v1", 12_000,
+     "hidden = [64, 64]\nrollout_steps = 64\ngradient_steps = 32\nlearning_starts = 500\nexploration_fraction = 0.3\n", 60.0),
+    ("qtable", "CartPole-v1", 60_000, "", 60.0),
+]
+
+
+@pytest.mark.parametrize("algo,env_id,steps,toml,threshold", CASES, ids=[c[0] for c in CASES])
+def test_baseline_learns_via_cli_and_writes_the_outputs(algo, env_id, steps, toml, threshold, tmp_path, capsys,
+                                                        monkeypatch):
+    import nsac_jax.train_cli as tc
+
+    calls = []  # the final evaluation is the one shared function, fed the trainer's greedy policy
+    monkeypatch.setattr(tc, "evaluate", lambda *a, **k: calls.append(a[3]) or evaluate(*a, **k))
+    argv = ["train", "--algo", algo, "--env", env_id, "--total-steps", str(steps), "--seed", "0",
+            "--eval-episodes", "10", "--out", str(tmp_path / "run")]
+    if toml:
+        (tmp_path / "c.toml").write_text(toml)
+        argv += ["--config", str(tmp_path / "c.toml")]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    out = tmp_path / "run"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algo"] == algo and summary["env"] == env_id and summary["seeds"] == 1
+    assert summary["total_env_steps"] <= steps and summary["complexity"] is None
+    assert summary["final_return_mean"] > threshold, summary["final_return_per_seed"]
+    assert len(calls) == 1 and callable(calls[0])
+    lines = (out / "curves.csv").read_text().splitlines()
+    assert lines[0] == "seed,update,env_steps,return_mean" and len(lines) > 2
+    assert (out / "curves.png").exists()
+    config = json.loads((out / "config.json").read_text())
+    assert config["total_steps"] == steps and all(v is not None for v in config.values())
+    assert (out / "policy_seed0.json").exists() == (algo == "qtable")
+
+
+def test_qtable_learns_blackjack_natively_and_its_file_round_trips():
+    config = qtable.QTableConfig(env="Blackjack-v1", total_steps=100_000)
+    trainer = qtable.make_trainer(config)
+    assert trainer.encoding["mode"] == "native" and not trainer.encoding["hashed"]
+    assert trainer.encoding["table_size"] == 28 * 10 * 2
+    state, _ = jax.jit(qtable.make_train(config))(jax.random.key(0))
+    # exact value of the greedy policy over every observation (DP), against uniform random -0.394
+    grid = np.stack(np.meshgrid(np.arange(22), np.arange(11), np.arange(2), indexing="ij"), -1).reshape(-1, 3)
+    hit = np.asarray(trainer.greedy(state, jnp.asarray(grid, jnp.float32))).reshape(blackjack.POLICY_SHAPE)
+    params = envs.make("Blackjack-v1")[1]
+    value = blackjack.policy_value(params, hit)
+    assert value > -0.12, value
+    doc = json.loads(json.dumps(trainer.policy_json(state, envs.spec("Blackjack-v1"))))
+    assert doc["format"] == "nsac-qtable/1"
+    policy = qtable.QTablePolicy.from_dict(doc)
+    obs = np.asarray(grid[grid[:, 0] >= 4], np.float32)
+    np.testing.assert_array_equal(policy.act(obs), np.asarray(trainer.greedy(state, jnp.asarray(obs))))
+    with pytest.raises(ValueError, match="format"):
+        qtable.QTablePolicy.from_dict({**doc, "format": "nsac-policy/1"})
+
+
+def test_qtable_encodings_hash_large_spaces_and_numpy_matches_jax():
+    rng = np.random.default_rng(0)
+    for env_id, mode, hashed in (("Postman-v0", "native", True), ("Acrobot-v1", "uniform", False),
+                                 ("HVAC-1Zone-v0", "uniform", True)):
+        trainer = qtable.make_trainer(qtable.QTableConfig(env=env_id))
+        enc = trainer.encoding
+        assert (enc["mode"], enc["hashed"]) == (mode, hashed), env_id
+        low, high = np.asarray(enc["low"]), np.asarray(enc["high"])
+        obs = (low + (high - low) * rng.uniform(-0.1, 1.1, (200, low.size))).astype(np.float32)
+        if mode == "native":
+            obs = np.round(obs)
+        idx = np.asarray(qtable.state_index(enc, jnp.asarray(obs)))
+        np.testing.assert_array_equal(idx, qtable.state_index(enc, obs, xp=np))
+        assert idx.min() >= 0 and idx.max() < enc["table_size"]
+
+
+def test_configs_use_zoo_values_per_env_and_validate_eagerly():
+    assert {"nsac", "a2c", "ppo", "dqn", "qtable"} <= set(ALGOS)
+    assert ppo.PPOConfig().rollout_steps == 32 and ppo.PPOConfig().gamma == 0.98
+    acro = ppo.PPOConfig(env="Acrobot-v1")
+    assert (acro.num_envs, acro.rollout_steps, acro.gae_lambda, acro.num_epochs) == (16, 256, 0.94, 4)
+    assert ppo.PPOConfig(env="Postman-v0").rollout_steps == 256  # no zoo entry: SB3 defaults
+    cart = dqn.DQNConfig()
+    assert (cart.lr, cart.batch_size, cart.buffer_size, cart.target_update_interval, cart.rollout_steps,
+            cart.gradient_steps, cart.hidden) == (2.3e-3, 64, 100_000, 10, 256, 128, (256, 256))
+    assert a2c.A2CConfig().num_envs == 8 and a2c.A2CConfig(env="MountainCar-v0").num_envs == 16
+    # explicit values win over the zoo; from_dict(to_dict()) round-trips
+    c = ppo.PPOConfig(env="Acrobot-v1", num_envs=4, rollout_steps=32)
+    assert ppo.PPOConfig.from_dict(c.to_dict()) == c
+    for cls, values, field in (
+        (ppo.PPOConfig, {"num_envs": 0}, "num_envs"),
+        (ppo.PPOConfig, {"num_envs": 2, "rollout_steps": 4, "minibatch_size": 9}, "minibatch_size"),
+        (ppo.PPOConfig, {"lr_schedule": "cosine"}, "lr_schedule"),
+        (a2c.A2CConfig, {"gamma": 1.5}, "gamma"),
+        (dqn.DQNConfig, {"gradient_steps": -2}, "gradient_steps"),
+        (dqn.DQNConfig, {"buffer_size": 10}, "buffer_size"),
+        (qtable.QTableConfig, {"discretization": "kmeans"}, "discretization"),
+        (qtable.QTableConfig, {"bins": 0}, "bins"),
+    ):
+        with pytest.raises(ValueError, match=f"^{field}: "):
+            cls(**values)
+    with pytest.raises(ValueError, match="^num_envs: expected an integer"):
+        ppo.PPOConfig.from_dict({"num_envs": 2.5})
+    with pytest.raises(ValueError, match="unknown key 'num_rules'"):
+        a2c.A2CConfig.from_dict({"num_rules": 3})
+
+
+def test_cli_rejects_flags_that_are_not_settings_of_the_algo(capsys):
+    assert cli.main(["train", "--algo", "ppo", "--env", "CartPole-v1", "--rules", "4", "--out", "/tmp/unused"]) == 2
+    assert "--rules" in capsys.readouterr().err
