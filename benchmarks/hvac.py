@@ -111,13 +111,21 @@ def real_rule_based_return() -> tuple[float, float]:
     return total, speed
 
 
-def trained_policy_returns(env_id: str, algo: str) -> float | None:
-    """Yearly return of a policy trained by ``algo`` ("nsac" or "ppo") on ``env_id``.
+def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float = 20.0) -> dict:
+    """Greedy yearly return (one full year per seed, mean over ``seeds``) of ``algo`` ("nsac" or
+    "ppo") trained on ``env_id`` for ``years`` simulated years per seed, with its wall time."""
+    from nsac_jax.algos import ALGOS
+    from nsac_jax.presets import preset
+    from nsac_jax.train_cli import evaluate_states, run_training
 
-    Placeholder for the training-loop owner: returns None (reported as "not run").
-    """
-    del env_id, algo
-    return None
+    values = {"env": env_id, **(preset(env_id) if algo == "nsac" else {})}
+    values["total_steps"] = int(years * 35_040)
+    config = ALGOS[algo].config_cls.from_dict(values)
+    start = time.perf_counter()
+    outcome = run_training(config, seeds, 0, log=lambda m: print(f"[{algo} {env_id}] {m}", flush=True), algo=algo)
+    returns = evaluate_states(outcome.trainer, outcome.state, 0, 1)[:, 0]
+    return {"return_mean": float(returns.mean()), "return_per_seed": [float(r) for r in returns],
+            "years_per_seed": years, "seeds": seeds, "wall_seconds": time.perf_counter() - start}
 
 
 def same_ranking(a: list[float], b: list[float]) -> bool:
@@ -129,6 +137,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--real", action="store_true",
                         help="also run real Sinergym through the bridge (a year, ~1 min)")
+    parser.add_argument("--train-years", type=float, default=20.0,
+                        help="simulated years of NSAC/PPO training per seed (0 skips training)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/hvac.json")
     args = parser.parse_args()
     recording = np.load(hvac_calibrate.TRACE)
@@ -151,8 +161,8 @@ def main() -> None:
             **returns,
             "best_constant": int(np.argmax(returns["constant"])),
             "same_ranking_as_real": same_ranking(returns["constant"], real_constant),
-            "nsac": trained_policy_returns(env_id, "nsac"),
-            "ppo": trained_policy_returns(env_id, "ppo"),
+            **({algo: trained_policy_returns(env_id, algo, years=args.train_years) for algo in ("nsac", "ppo")}
+               if args.train_years > 0 else {}),
         }
         print(env_id, json.dumps(result[env_id]), flush=True)
     result["HVAC-1Zone-v0"]["replay_constant"] = calibration["returns_replay"]

@@ -7,7 +7,12 @@ from typing import Any
 PRESETS: dict[str, dict[str, Any]] = {
     "CartPole-v1": {"total_steps": 500_000},
     "Acrobot-v1": {"total_steps": 1_000_000},
-    "MountainCar-v0": {"total_steps": 1_000_000},
+    # Sparse reward: without normalised critic inputs (velocity is ~1/20 the scale of position)
+    # and an entropy bonus the car never reaches the flag (2 seeds, 400k steps: -200 -> ~-105).
+    "MountainCar-v0": {"total_steps": 1_000_000, "normalize_critic_obs": True, "entropy_coef": 0.01},
+    # 15-minute steps, observations from month numbers to watts: the critic needs normalised inputs.
+    "HVAC-1Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
+    "HVAC-5Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
 }
 
 
