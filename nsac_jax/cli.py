@@ -211,10 +211,27 @@ def cmd_export(args) -> None:
     print(f"wrote {args.out}")
 
 
+def _load_any_policy(path):
+    """A rule policy, or a Q-table policy file (``nsac-qtable/1``) for ``nsac eval``."""
+    from nsac_jax.baselines import qtable
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            is_qtable = json.load(f).get("format") == qtable.FORMAT
+    except (OSError, ValueError, AttributeError):
+        is_qtable = False
+    if not is_qtable:
+        return _load_policy(path)
+    try:
+        return qtable.QTablePolicy.load(path)
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"policy: {path} is not a valid {qtable.FORMAT} file ({e})") from None
+
+
 def cmd_eval(args) -> None:
     from nsac_jax.train_cli import evaluate_policy_file
 
-    result = evaluate_policy_file(_load_policy(args.policy), args.env, args.episodes, args.seed)
+    result = evaluate_policy_file(_load_any_policy(args.policy), args.env, args.episodes, args.seed)
     if args.json:
         print(json.dumps(result))
     else:

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from nsac_jax.rollout import env_step, reset_runner
+from nsac_jax.rollout import EnvRunner, env_step, reset_runner
 
 
 def episode_limit(env_params, default: int = 1000) -> int:
@@ -40,4 +40,29 @@ def evaluate(
 
     init = (runner, jnp.zeros(num_episodes, jnp.float32), jnp.ones(num_episodes, bool))
     (_, total, _), _ = jax.lax.scan(step, init, jax.random.split(key, max_steps))
+    return total
+
+
+def evaluate_host_policy(key, env, env_params, act, num_episodes: int, max_steps: int):
+    """``evaluate`` for a policy that runs on the host (numpy ``act(obs [M, d]) -> [M]``): one
+    jitted env step per time step, the policy called in between. -> [num_episodes] numpy."""
+    import numpy as np
+
+    reset_key, key = jax.random.split(key)
+    runner = reset_runner(reset_key, env, env_params, num_episodes)
+
+    @jax.jit
+    def step(step_key, runner: EnvRunner, action):
+        runner, reward, _, done, _ = env_step(step_key, env, env_params, runner, action)
+        return runner, reward, done
+
+    total = np.zeros(num_episodes)
+    active = np.ones(num_episodes, bool)
+    for step_key in jax.random.split(key, max_steps):
+        action = jnp.asarray(np.asarray(act(np.asarray(runner.obs))), jnp.int32)
+        runner, reward, done = step(step_key, runner, action)
+        total += np.where(active, np.asarray(reward), 0.0)
+        active &= ~np.asarray(done)
+        if not active.any():
+            break
     return total

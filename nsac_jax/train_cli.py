@@ -20,10 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from nsac_jax import checkpoint
+from nsac_jax import checkpoint, sharding
 from nsac_jax.algos import ALGOS
 from nsac_jax.errors import UsageError
-from nsac_jax.evaluate import episode_limit, evaluate
+from nsac_jax.evaluate import episode_limit, evaluate, evaluate_host_policy
 from nsac_jax.files import write_bytes_atomic, write_json_atomic, write_text_atomic
 from nsac_jax.policy import RulePolicy
 from nsac_jax.presets import preset
@@ -116,6 +116,7 @@ class RunOutcome:
     compile_seconds: float
     train_seconds: float
     env_steps_per_second: float
+    plan: sharding.SeedPlan | None = None
 
 
 def _first_nonfinite(finite: np.ndarray, first_update: int) -> tuple[int, int] | None:
@@ -128,7 +129,8 @@ def _first_nonfinite(finite: np.ndarray, first_update: int) -> tuple[int, int] |
 
 
 def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = "nsac",
-                 checkpointing: Checkpointing | None = None, resume: Path | None = None):
+                 checkpointing: Checkpointing | None = None, resume: Path | None = None,
+                 devices: int | None = None):
     """Train ``num_seeds`` seeds vmapped in compiled chunks of updates, with progress lines.
 
     Checkpoints (``checkpointing``) are written at chunk boundaries every ``every`` updates and on
@@ -136,13 +138,16 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     checkpoint in that folder. The chunking depends on the config alone, so a resumed run computes
     exactly what an uninterrupted one does. Non-finite values inside training raise
     ``TrainingStopped`` naming the update and seed (no checkpoint of that state is written).
+    The seeds are sharded over ``devices`` local devices per process (``nsac_jax.sharding``);
+    checkpoints and the returned state and metrics are host arrays of the ``num_seeds`` seeds.
     -> RunOutcome.
     """
     trainer = ALGOS[algo].make_trainer(config)
-    keys = seed_keys(base_seed, num_seeds)
+    plan = sharding.plan_seeds(num_seeds, devices)
+    keys = plan.put(seed_keys(base_seed, num_seeds))
     chunk = _chunk_size(config.num_updates)
     t0 = time.perf_counter()
-    init = jax.jit(jax.vmap(trainer.init)).lower(keys).compile()
+    init = plan.compile(trainer.init, keys)
     state = init(keys)
     jax.block_until_ready(state)
     init_seconds = time.perf_counter() - t0
@@ -152,20 +157,23 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
         if found is None:
             raise UsageError(f"--resume: no valid checkpoint in {resume}/checkpoints")
         manifest, data = found
-        state, saved_metrics = checkpoint.restore(state, data)
+        state, saved_metrics = checkpoint.restore(plan.gather(state), data)
+        state = plan.put(state)
         done = int(manifest["update"])
         pieces.append(saved_metrics)
         log(f"resumed from checkpoint at update {done}")
     t1 = time.perf_counter()
-    run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk))).lower(state).compile()
+    run = plan.compile(lambda s: trainer.run(s, chunk), state)
     compile_seconds = init_seconds + time.perf_counter() - t1
-    log(f"compiled in {compile_seconds:.1f} s; {config.num_updates} updates of {config.steps_per_update} env steps per seed, {num_seeds} seed(s)")
+    log(f"compiled in {compile_seconds:.1f} s; {config.num_updates} updates of {config.steps_per_update} env steps per seed, {num_seeds} seed(s) on {plan.num_devices} device(s)")
 
     def merged():
         return {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
 
     def save_checkpoint():
-        checkpoint.save(checkpointing.out, done, {"state": state, "metrics": merged()}, checkpointing.manifest)
+        payload = {"state": plan.gather(state), "metrics": merged()}
+        if plan.is_main:
+            checkpoint.save(checkpointing.out, done, payload, checkpointing.manifest)
 
     stop = {"signal": None}
 
@@ -178,7 +186,7 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     try:
         while done < config.num_updates:
             new_state, metrics = run(state)
-            metrics = jax.device_get(metrics)
+            metrics = plan.gather(metrics)
             if "finite" in metrics:
                 where = _first_nonfinite(np.asarray(metrics["finite"]), done + 1)
                 if where is not None:
@@ -203,11 +211,12 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
             signal.signal(sig, old)
     train_seconds = time.perf_counter() - t_start
     rate = num_seeds * (done - start_done) * config.steps_per_update / max(train_seconds, 1e-9)
-    return RunOutcome(trainer, state, merged(), compile_seconds, train_seconds, rate)
+    return RunOutcome(trainer, plan.gather(state), merged(), compile_seconds, train_seconds, rate, plan)
 
 
-def evaluate_states(trainer, states, base_seed: int, num_episodes: int) -> np.ndarray:
-    """Greedy returns [seeds, episodes] of the trained policies in vmapped train states."""
+def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=None) -> np.ndarray:
+    """Greedy returns [seeds, episodes] of the trained policies in vmapped train states (host
+    arrays), sharded over the devices of ``plan`` (a ``sharding.SeedPlan``) when given."""
     limit = episode_limit(trainer.env_params)
 
     def one(key, state):
@@ -215,21 +224,28 @@ def evaluate_states(trainer, states, base_seed: int, num_episodes: int) -> np.nd
 
     num_seeds = jax.tree.leaves(states)[0].shape[0]
     keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(base_seed, num_seeds))
+    if plan is not None:
+        return np.asarray(plan.map(one, keys, states))
     return np.asarray(jax.jit(jax.vmap(one))(keys, states))
 
 
-def evaluate_policy_file(policy: RulePolicy, env_id: str, episodes: int, seed: int) -> dict:
-    """Greedy evaluation of a loaded policy on ``env_id``; refuses a policy made for another env."""
+def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
+    """Greedy evaluation of a loaded policy (a ``RulePolicy``, jitted, or any object with numpy
+    ``act(obs [M, d])``, such as a Q-table, stepped from the host) on ``env_id``; refuses a
+    policy made for another env."""
     if env_id not in envs.list_envs():
         raise UsageError(f"--env: unknown environment {env_id!r}; valid ids: {', '.join(envs.list_envs())}")
     spec = envs.spec(env_id)
     if policy.env != env_id or tuple(policy.feature_names) != spec.feature_names:
         raise UsageError(f"--policy: the policy is for {policy.env!r}, not for --env {env_id!r}")
     env, params = envs.make(env_id)
-    ens = policy.ensemble
-    returns = jax.jit(
-        lambda k: evaluate(k, env, params, lambda obs: greedy_actions(ens, obs), episodes, episode_limit(params))
-    )(jax.random.key(seed))
+    if isinstance(policy, RulePolicy):
+        ens = policy.ensemble
+        returns = jax.jit(
+            lambda k: evaluate(k, env, params, lambda obs: greedy_actions(ens, obs), episodes, episode_limit(params))
+        )(jax.random.key(seed))
+    else:
+        returns = evaluate_host_policy(jax.random.key(seed), env, params, policy.act, episodes, episode_limit(params))
     returns = np.asarray(returns, np.float64)
     return {"env": env_id, "episodes": episodes, "return_mean": float(returns.mean()), "return_std": float(returns.std())}
 
@@ -310,6 +326,8 @@ def _resume_settings(args) -> tuple[object, dict]:
 
 
 def cmd_train(args) -> None:
+    distributed = sharding.initialize_distributed()
+    main = jax.process_index() == 0
     if args.devices is not None and args.devices > len(jax.local_devices()):
         raise UsageError(f"--devices: expected at most {len(jax.local_devices())} (local devices), got {args.devices}")
     if args.resume:
@@ -322,7 +340,8 @@ def cmd_train(args) -> None:
         out = Path(args.out)
         if any((out / "checkpoints").glob("ckpt_*.json")):
             raise UsageError(f"--out: {out} already holds checkpoints of a run; continue it with --resume {out} or choose another --out")
-        write_json_atomic(out / "config.json", {**run, **config.to_dict()})
+        if main:
+            write_json_atomic(out / "config.json", {**run, **config.to_dict()})
     seeds = run["seeds"]
     spec = envs.spec(config.env)
 
@@ -331,23 +350,25 @@ def cmd_train(args) -> None:
 
     checkpointing = Checkpointing(out, run["checkpoint_every"], {"config": config.to_dict(), **run})
     try:
-        outcome = run_training(config, seeds, run["seed"], log, run["algo"], checkpointing, out if args.resume else None)
+        outcome = run_training(config, seeds, run["seed"], log, run["algo"], checkpointing, out if args.resume else None,
+                               args.devices)
     except TrainingStopped as e:
         log(f"nsac train: {e}")
         raise SystemExit(e.exit_code) from None
     trainer, state, metrics = outcome.trainer, outcome.state, outcome.metrics
     complexity = []
+    own = set(outcome.plan.local_seeds() if distributed else range(seeds))  # each host writes its own seeds
     for i in range(seeds):
         policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state), spec)
         if policy is not None:
-            write_json_atomic(out / f"policy_seed{i}.json", policy)
+            if i in own:
+                write_json_atomic(out / f"policy_seed{i}.json", policy)
             if policy.get("format") == "nsac-policy/1":
                 complexity.append(RulePolicy.from_dict(policy).complexity())
-    write_curves(out, metrics)
     final = None
     if run["eval_episodes"] > 0:
         log(f"evaluating {run['eval_episodes']} greedy episodes per seed ...")
-        final = evaluate_states(trainer, state, run["seed"], run["eval_episodes"]).mean(axis=1)
+        final = evaluate_states(trainer, state, run["seed"], run["eval_episodes"], outcome.plan).mean(axis=1)
     summary = {
         "env": config.env,
         "algo": run["algo"],
@@ -362,8 +383,15 @@ def cmd_train(args) -> None:
         "complexity": {k: float(np.mean([c[k] for c in complexity])) for k in ("rules", "conditions", "parameters")} if complexity else None,
         "complexity_per_seed": complexity or None,
         "jax_version": jax.__version__,
-        "devices": [str(d) for d in jax.local_devices()],
+        "devices": [str(d) for d in outcome.plan.mesh.devices.flat],
     }
+    if distributed:
+        summary["processes"] = jax.process_count()
+        write_json_atomic(out / f"summary_process{jax.process_index()}.json",
+                          {**summary, "local_seeds": outcome.plan.local_seeds()})
+    if not main:
+        return
+    write_curves(out, metrics)
     write_json_atomic(out / "summary.json", summary)
     if final is not None:
         log(f"final greedy return: {final.mean():.2f} +- {final.std():.2f} over {seeds} seed(s)")
