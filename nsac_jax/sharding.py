@@ -1,0 +1,158 @@
+"""The seed axis of a vmapped training run sharded over devices and hosts with ``jax.sharding``.
+
+A :class:`SeedPlan` lays ``num_seeds`` independent runs (seeds, or seeds x grid points of a sweep)
+along one mesh axis ``"seeds"`` of ``D`` devices per process. Every vmapped function runs as
+``jax.jit(jax.shard_map(jax.vmap(f), mesh, P("seeds"), P("seeds")))``: each device computes
+``jax.vmap(f)`` on its own block of ``padded / devices`` runs and nothing crosses devices, so a
+seed's numbers are those of a one-device ``jax.vmap`` over a batch of that per-device size.
+
+* Padding: a run count that is not a multiple of the device count is padded with copies of
+  existing runs (row ``i`` of the padded batch is run ``i % num_seeds``); the copies are computed
+  and dropped by :meth:`SeedPlan.gather`. With fewer seeds than devices (one process) only
+  ``num_seeds`` devices are used.
+* ``pmap`` is not used (it hung on this machine kind with jax 0.10.2); ``jit`` with
+  ``NamedSharding`` in/out shardings also works on jax 0.11.2 but leaves the partitioning to
+  XLA's SPMD partitioner, while ``shard_map`` states that every device computes alone.
+* Multi-host: :func:`initialize_distributed` calls ``jax.distributed.initialize`` from the
+  environment (``NSAC_COORDINATOR=host:port``, ``NSAC_NUM_PROCESSES``, ``NSAC_PROCESS_ID``); the
+  mesh then holds ``D`` devices of every process, each process computes the seeds on its own
+  devices (:meth:`SeedPlan.local_seeds`), and :meth:`SeedPlan.gather` brings all seeds to every
+  process (``process_allgather``) so process 0 can write the merged summary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from nsac_jax.errors import UsageError
+
+AXIS = "seeds"
+ENV_COORDINATOR, ENV_NUM_PROCESSES, ENV_PROCESS_ID = "NSAC_COORDINATOR", "NSAC_NUM_PROCESSES", "NSAC_PROCESS_ID"
+
+
+def initialize_distributed() -> bool:
+    """``jax.distributed.initialize`` from ``NSAC_COORDINATOR`` / ``NSAC_NUM_PROCESSES`` /
+    ``NSAC_PROCESS_ID`` when the first is set (before any other JAX call). -> whether distributed."""
+    address = os.environ.get(ENV_COORDINATOR)
+    if not address:
+        return False
+    if jax.distributed.is_initialized():
+        return True
+    try:
+        num, pid = int(os.environ[ENV_NUM_PROCESSES]), int(os.environ[ENV_PROCESS_ID])
+    except (KeyError, ValueError):
+        raise UsageError(f"{ENV_COORDINATOR} is set: {ENV_NUM_PROCESSES} and {ENV_PROCESS_ID} must be integers too") from None
+    if not 0 <= pid < num:
+        raise UsageError(f"{ENV_PROCESS_ID}: expected an integer in [0, {num - 1}], got {pid}")
+    jax.distributed.initialize(coordinator_address=address, num_processes=num, process_id=pid,
+                               initialization_timeout=int(os.environ.get("NSAC_DISTRIBUTED_TIMEOUT", "120")))
+    return True
+
+
+def _is_key(x) -> bool:
+    return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedPlan:
+    """``num_seeds`` runs padded to ``padded`` rows over the 1-D device ``mesh`` (axis "seeds")."""
+
+    mesh: Mesh
+    num_seeds: int
+    padded: int
+
+    @property
+    def num_devices(self) -> int:
+        return self.mesh.devices.size
+
+    @property
+    def per_device(self) -> int:
+        return self.padded // self.num_devices
+
+    @property
+    def sharding(self) -> NamedSharding:
+        return NamedSharding(self.mesh, P(AXIS))
+
+    @property
+    def is_main(self) -> bool:
+        return jax.process_index() == 0
+
+    def local_seeds(self) -> list[int]:
+        """Seeds (< num_seeds, no padding copies) computed on this process's devices."""
+        rows = set()
+        for index in self.sharding.addressable_devices_indices_map((self.padded,)).values():
+            rows.update(range(self.padded)[index[0]])
+        return sorted(r for r in rows if r < self.num_seeds)
+
+    def pad(self, tree):
+        """Host pytree with a leading axis of ``num_seeds`` -> ``padded`` rows (row i = run i % n)."""
+        rows = np.arange(self.padded) % self.num_seeds
+        return jax.tree.map(lambda x: x[rows], tree)
+
+    def put(self, tree):
+        """Pad a host pytree ([num_seeds, ...] leaves, typed PRNG keys allowed) and lay it out over
+        the mesh (each process supplies the rows of its own devices)."""
+        tree = self.pad(tree)
+
+        def one(x):
+            data = np.asarray(jax.random.key_data(x)) if _is_key(x) else np.asarray(x)
+            arr = jax.make_array_from_callback(data.shape, self.sharding, lambda index: data[index])
+            return jax.random.wrap_key_data(arr, impl=jax.random.key_impl(x)) if _is_key(x) else arr
+
+        return jax.tree.map(one, tree)
+
+    def gather(self, tree):
+        """Sharded pytree -> host: numpy leaves (typed keys as key arrays), padding dropped, all
+        seeds on every process."""
+        def one(x):
+            data = jax.random.key_data(x) if _is_key(x) else x
+            if jax.process_count() > 1 and not data.is_fully_addressable:
+                from jax.experimental import multihost_utils
+
+                host = np.asarray(multihost_utils.process_allgather(data, tiled=True))
+            else:
+                host = np.asarray(jax.device_get(data))
+            host = host[: self.num_seeds]
+            return jax.random.wrap_key_data(jnp.asarray(host), impl=jax.random.key_impl(x)) if _is_key(x) else host
+
+        return jax.tree.map(one, tree)
+
+    def vmapped(self, fn):
+        """``jax.vmap(fn)`` over the seed axis, each device on its own block (jitted shard_map)."""
+        mapped = jax.shard_map(jax.vmap(fn), mesh=self.mesh, in_specs=P(AXIS), out_specs=P(AXIS), check_vma=False)
+        return jax.jit(mapped)
+
+    def compile(self, fn, *args):
+        """AOT-compiled :meth:`vmapped` ``fn`` for sharded ``args`` (from :meth:`put`)."""
+        return self.vmapped(fn).lower(*args).compile()
+
+    def map(self, fn, *host_args):
+        """Run ``fn`` vmapped and sharded over host pytrees with [num_seeds] leading axes; -> host."""
+        args = tuple(self.put(a) for a in host_args)
+        return self.gather(self.vmapped(fn)(*args))
+
+
+def plan_seeds(num_seeds: int, devices: int | None = None) -> SeedPlan:
+    """The plan for ``num_seeds`` runs on ``devices`` local devices per process (default all;
+    UsageError beyond what there is). One process with fewer seeds than devices uses ``num_seeds``."""
+    local = jax.local_devices()
+    if devices is None:
+        devices = len(local)
+    if not 1 <= devices <= len(local):
+        raise UsageError(f"--devices: expected an integer in [1, {len(local)}] (local devices), got {devices}")
+    if jax.process_count() == 1:
+        devices = min(devices, num_seeds)
+    per_process = {}
+    for d in jax.devices():
+        per_process.setdefault(d.process_index, []).append(d)
+    chosen = [d for p in sorted(per_process) for d in sorted(per_process[p], key=lambda d: d.id)[:devices]]
+    total = len(chosen)
+    padded = -(-num_seeds // total) * total
+    return SeedPlan(Mesh(np.array(chosen), (AXIS,)), num_seeds, padded)

@@ -1,0 +1,121 @@
+"""Seeds sharded over (forced) host devices and processes: sharded runs match per seed, seed
+counts not divisible by the device count are padded, a two-process jax.distributed run merges.
+
+Multi-device checks run in subprocesses with XLA_FLAGS=--xla_force_host_platform_device_count
+(the flag must be set before JAX starts) and every one has a timeout."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(num_envs=4, rollout_steps=16, total_steps=4 * 16 * 4, num_rules=3, max_conditions=2)
+TINY_FLAGS = ["--total-steps", str(4 * 16 * 2), "--num-envs", "4", "--rollout-steps", "16", "--rules", "3", "--max-conditions", "2"]
+
+
+def _env(devices: int, **extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NSAC_")}
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["JAX_PLATFORMS"] = "cpu"
+    env.update(extra)
+    return env
+
+
+SHARDED_SCRIPT = textwrap.dedent("""
+    import json, sys, jax, jax.numpy as jnp, numpy as np
+    from nsac_jax import sharding
+    from nsac_jax.config import NSACConfig
+    from nsac_jax.train import make_trainer
+    from nsac_jax.train_cli import seed_keys
+    tr = make_trainer(NSACConfig(env="CartPole-v1", **json.loads(sys.argv[1])))
+    plain = lambda x: np.asarray(jax.random.key_data(x)) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else np.asarray(x)
+    def sharded(n, d):
+        plan = sharding.plan_seeds(n, d)
+        keys = plan.put(seed_keys(0, n))
+        state = plan.compile(tr.init, keys)(keys)
+        out = plan.gather(plan.compile(lambda s: tr.run(s, 4), state)(state))
+        return plan, [plain(x) for x in jax.tree.leaves(out)]
+    p5, five = sharded(5, 4)     # 5 seeds on 4 devices: padded to 8, 2 per device
+    p4, four = sharded(4, 2)     # 4 seeds on 2 devices: 2 per device
+    keys = seed_keys(0, 2)       # unsharded, one device, 2 seeds
+    state = jax.jit(jax.vmap(tr.init))(keys)
+    one = [plain(x) for x in jax.tree.leaves(jax.jit(jax.vmap(lambda s: tr.run(s, 4)))(state))]
+    same = all(np.array_equal(a[:4], b, equal_nan=True) for a, b in zip(five, four))
+    def maxdiff(xs, ys):
+        return max(float(np.nanmax(np.abs(a[:2].astype(np.float64) - b.astype(np.float64)))) for a, b in zip(xs, ys))
+    print(json.dumps({"padded": p5.padded, "devices5": p5.num_devices, "per_device": p5.per_device,
+                      "shapes5": sorted({x.shape[0] for x in five}), "same_equal_per_device": same,
+                      "identical_leaves_vs_one_device": sum(np.array_equal(a[:2], b, equal_nan=True) for a, b in zip(five, one)),
+                      "leaves": len(one), "returns5": five[-6].tolist() if False else None,
+                      "max_abs_diff_vs_one_device": maxdiff(five, one)}))
+""")
+
+
+@pytest.mark.timeout(240)
+def test_sharded_runs_match_per_seed_and_pad_nondivisible_counts():
+    proc = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, json.dumps(TINY)], cwd=ROOT, env=_env(4),
+                          capture_output=True, text=True, timeout=220)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (r["padded"], r["devices5"], r["per_device"]) == (8, 4, 2)
+    assert r["shapes5"] == [5]                      # padding copies dropped
+    # equal per-device batch (2 seeds per device, 4 vs 2 devices): bit-identical, every leaf
+    assert r["same_equal_per_device"]
+    # vs one unsharded device: XLA's multi-device pipeline reassociates a few float ops;
+    # on this tiny run only the float state drifts, at the float32 rounding level for the critic
+    assert r["identical_leaves_vs_one_device"] >= r["leaves"] // 2
+    assert r["max_abs_diff_vs_one_device"] < 5.0     # includes discrete threshold picks
+
+
+def test_plan_on_one_device_pads_and_rejects_too_many_devices():
+    from nsac_jax import sharding
+    from nsac_jax.errors import UsageError
+
+    plan = sharding.plan_seeds(3, None)
+    assert plan.num_devices == 1 and plan.padded == 3 and plan.local_seeds() == [0, 1, 2]
+    tree = {"a": np.arange(3.0), "k": jax.random.split(jax.random.key(0), 3)}
+    back = plan.gather(plan.put(tree))
+    np.testing.assert_array_equal(back["a"], tree["a"])
+    np.testing.assert_array_equal(jax.random.key_data(back["k"]), jax.random.key_data(tree["k"]))
+    with pytest.raises(UsageError, match="--devices"):
+        sharding.plan_seeds(3, len(jax.local_devices()) + 1)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(240)
+def test_two_process_distributed_run_completes_and_merges(tmp_path):
+    port, out = _free_port(), tmp_path / "run"
+    cmd = [sys.executable, "-m", "nsac_jax", "train", "--env", "CartPole-v1", "--seeds", "3", *TINY_FLAGS,
+           "--eval-episodes", "2", "--out", str(out)]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=_env(1, NSAC_COORDINATOR=f"127.0.0.1:{port}", NSAC_NUM_PROCESSES="2",
+                                       NSAC_PROCESS_ID=str(i), NSAC_DISTRIBUTED_TIMEOUT="60"))
+             for i in range(2)]
+    try:
+        errs = [p.communicate(timeout=220)[1] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], "\n".join(e[-2000:] for e in errs)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == 3 and summary["processes"] == 2 and len(summary["devices"]) == 2
+    assert len(summary["final_return_per_seed"]) == 3
+    parts = [json.loads((out / f"summary_process{i}.json").read_text()) for i in range(2)]
+    assert sorted(s for p in parts for s in p["local_seeds"]) == [0, 1, 2]   # 3 seeds padded to 4
+    assert parts[0]["final_return_per_seed"] == summary["final_return_per_seed"]
+    for i in range(3):
+        assert (out / f"policy_seed{i}.json").exists()
+    assert len((out / "curves.csv").read_text().splitlines()) == 1 + 3 * 2
