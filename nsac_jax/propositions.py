@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 QCUT_BINS = 5
@@ -51,7 +52,7 @@ def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -
 
 def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     # np.linspace(0, 1, QCUT_BINS + 1)[1:] exactly (0.6000000000000001, not 0.6, in float64)
-    levels = (jnp.arange(1, QCUT_BINS + 1, dtype=column.dtype) * (1.0 / QCUT_BINS)).at[-1].set(1.0)
+    levels = jnp.asarray(np.linspace(0.0, 1.0, QCUT_BINS + 1)[1:], column.dtype)
     edges = _masked_quantiles(column, weight, levels)
     big = jnp.finfo(column.dtype).max
     valid_values = jnp.where(weight > 0, column, big)
@@ -79,7 +80,7 @@ def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | N
     """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds."""
     if weight is None:
         weight = jnp.ones(x.shape[0], x.dtype)
-    levels = jnp.arange(1, num_thresholds + 1, dtype=x.dtype) / (num_thresholds + 1)
+    levels = jnp.asarray(np.arange(1, num_thresholds + 1) / (num_thresholds + 1), x.dtype)
     thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
     valid = jnp.ones(thresholds.shape, bool)
     return Propositions(thresholds, valid, valid)
