@@ -30,7 +30,9 @@ class SearchConfig:
 
     search: "greedy" or "beam"; beam_width: conjunctions kept per depth (beam only);
     eps: the objective's ``|g_perp . q| / (||q_perp|| + eps)``; reg: L2 penalty ``(reg/2)||w||^2``;
-    newton_steps: damped Newton steps per refit; replacement: swap rules once full.
+    newton_steps: damped Newton steps per refit; replacement: swap rules once full;
+    grow_only: the caller guarantees a free slot in every ensemble (a supervised fit), so the step
+    only searches, inserts and refits once.
     """
 
     search: str = "greedy"
@@ -39,6 +41,7 @@ class SearchConfig:
     reg: float = 1.0
     newton_steps: int = 3
     replacement: bool = True
+    grow_only: bool = False
 
 
 @struct.dataclass
@@ -132,6 +135,11 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     """Add (or, once full, replace) one rule per action and refit; see the module docstring."""
     actions = jnp.arange(ensemble.num_actions)
     slots, full = select_slots(ensemble)
+    if cfg.grow_only:
+        conj = search_rules(ensemble, batch, score_gradient(ensemble, batch, sample_loss), cfg)
+        grown = _refit(set_rule(ensemble, actions, slots, conj, jnp.isfinite(conj.score)), batch, sample_loss, cfg)
+        loss = ensemble_loss(grown, batch, sample_loss, cfg.reg)
+        return grown, StepInfo(loss, full, jnp.ones((), bool), conj.score)
     previous = _refit(ensemble, batch, sample_loss, cfg)
     unused = ogb.Conjunction(
         ensemble.features[actions, slots], ensemble.thresholds[actions, slots],

@@ -176,11 +176,15 @@ def greedy_search(
     start = (weight > 0).astype(x.dtype)
     rank = candidate_rank(batch, props, jnp.sum(weight > 0))
 
-    def step(carry, c):
-        extent, conj, stopped = carry
+    def searching(carry):
+        c, _, _, stopped = carry
+        return (c < max_conditions) & ~stopped
+
+    def step(carry):
+        c, extent, conj, _ = carry
         scores = refinement_scores(extent, g_perp, basis, batch, props, eps).reshape(-1)
         best = first_best(scores, rank)
-        improves = (~stopped) & (scores[best] > conj.score)
+        improves = scores[best] > conj.score
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
             features=conj.features.at[c].set(jnp.where(improves, feature, 0)),
@@ -190,7 +194,7 @@ def greedy_search(
             score=jnp.where(improves, scores[best], conj.score),
         )
         extent = jnp.where(improves, extent * _test(x, feature, threshold, sign), extent)
-        return (extent, conj, stopped | ~improves), None
+        return c + 1, extent, conj, ~improves
 
     init = Conjunction(
         features=jnp.zeros(max_conditions, jnp.int32),
@@ -199,7 +203,7 @@ def greedy_search(
         cond_mask=jnp.zeros(max_conditions, bool),
         score=conjunction_score(start, g_perp, basis, eps),
     )
-    (_, conj, _), _ = jax.lax.scan(step, (start, init, jnp.array(False)), jnp.arange(max_conditions))
+    _, _, conj, _ = jax.lax.while_loop(searching, step, (jnp.zeros((), jnp.int32), start, init, jnp.array(False)))
     return conj
 
 

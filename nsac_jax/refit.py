@@ -62,7 +62,8 @@ def newton_refit(
     num_steps: int,
     min_curvature: float = 1e-8,
 ) -> jax.Array:
-    """Run ``num_steps`` damped Newton steps from ``weights``; returns the refit weights [A, K].
+    """Up to ``num_steps`` damped Newton steps from ``weights`` (fewer once a step finds no lower
+    loss); returns the refit weights [A, K].
 
     weights/rule_mask [A, K], outputs [n, A, K], targets pytree with leading axis n,
     sample_weight [n]. Unused rules keep weight 0.
@@ -73,10 +74,26 @@ def newton_refit(
     loss_of = lambda w: total_loss(w, rule_mask, outputs, sample_loss, targets, sample_weight, reg)  # noqa: E731
     score_grad = jax.vmap(jax.grad(sample_loss))
     score_hess = jax.vmap(jax.hessian(sample_loss))
-    steps = 0.5 ** jnp.arange(LINE_SEARCH_HALVINGS + 1, dtype=weights.dtype)
 
-    def newton_step(w, _):
-        w = jnp.where(rule_mask, w, 0.0)
+    def line_search(w, direction):
+        """Largest step in 1, 1/2, ..., 2^-LINE_SEARCH_HALVINGS that lowers the loss, else 0."""
+        current = loss_of(w)
+
+        def untried(carry):
+            k, _, accepted = carry
+            return (~accepted) & (k <= LINE_SEARCH_HALVINGS)
+
+        def try_step(carry):
+            k, alpha, _ = carry
+            trial = loss_of(w + alpha * direction)
+            accepted = jnp.isfinite(trial) & (trial < current)
+            return k + 1, jnp.where(accepted, alpha, 0.5 * alpha), accepted
+
+        init = (jnp.zeros((), jnp.int32), jnp.ones((), w.dtype), jnp.zeros((), bool))
+        _, alpha, accepted = jax.lax.while_loop(untried, try_step, init)
+        return jnp.where(accepted, alpha, 0.0)
+
+    def newton_step(w):
         scores = jnp.einsum("nak,ak->na", outputs, w)
         d1 = score_grad(scores, targets) * sample_weight[:, None]  # [n, A]
         d2 = score_hess(scores, targets) * sample_weight[:, None, None]  # [n, A, A]
@@ -90,13 +107,20 @@ def newton_refit(
         eigval, eigvec = jnp.linalg.eigh(hess)
         eigval = jnp.maximum(eigval, jnp.maximum(min_curvature, 1e-6 * jnp.max(jnp.abs(eigval))))
         direction = -(eigvec @ ((eigvec.T @ grad) / eigval)).reshape(num_a, num_k)
-        direction = jnp.where(jnp.isfinite(direction), direction, 0.0)
-        current = loss_of(w)
-        trial = jax.vmap(lambda s: loss_of(w + s * direction))(steps)
-        accept = jnp.isfinite(trial) & (trial < current)
-        first = jnp.argmax(accept)
-        step_size = jnp.where(accept[first], steps[first], 0.0)
-        return w + step_size * direction, None
+        direction = jnp.where(jnp.isfinite(direction) & rule_mask, direction, 0.0)
+        step_size = line_search(w, direction)
+        return w + step_size * direction, step_size > 0
 
-    refit, _ = jax.lax.scan(newton_step, jnp.where(rule_mask, weights, 0.0), None, length=num_steps)
+    # A step that finds no lower loss leaves w unchanged, so every later step would too: stop.
+    def keep_going(carry):
+        _, i, moved = carry
+        return (i < num_steps) & moved
+
+    def step(carry):
+        w, i, _ = carry
+        w, moved = newton_step(w)
+        return w, i + 1, moved
+
+    init = (jnp.where(rule_mask, weights, 0.0), jnp.zeros((), jnp.int32), jnp.ones((), bool))
+    refit, _, _ = jax.lax.while_loop(keep_going, step, init)
     return refit

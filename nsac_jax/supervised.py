@@ -40,7 +40,8 @@ def make_fit(
     Arguments are validated by ``fit_rule_ensemble``; see it for their meaning.
     """
     cfg = boosting.SearchConfig(
-        search=search, beam_width=beam_width, eps=eps, reg=reg, newton_steps=newton_steps, replacement=False
+        search=search, beam_width=beam_width, eps=eps, reg=reg, newton_steps=newton_steps, replacement=False,
+        grow_only=True,
     )
     sample_loss = LOSSES[loss]
 
