@@ -128,12 +128,17 @@ def refinement_scores(
     )
 
 
-def candidate_rank(batch: SortedBatch, props: Propositions, num_valid: jax.Array) -> jax.Array:
-    """Tie-break priority of every candidate [d*T*2]: smaller support on the batch first, then
-    (feature, threshold, <= before >=) order, as in the reference implementation."""
-    below = jax.vmap(lambda sx, t: jnp.searchsorted(sx, t, side="right"))(batch.sorted_x, props.thresholds)
-    below_strict = jax.vmap(lambda sx, t: jnp.searchsorted(sx, t, side="left"))(batch.sorted_x, props.thresholds)
-    support = jnp.stack([below - (batch.sorted_x.shape[1] - num_valid), num_valid - below_strict], -1)
+def candidate_rank(batch: SortedBatch, props: Propositions, valid: jax.Array) -> jax.Array:
+    """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
+    samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
+
+    def supports(order, sorted_x, thresholds):
+        counted = jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(valid[order].astype(jnp.int32))])
+        le = counted[jnp.searchsorted(sorted_x, thresholds, side="right")]
+        ge = counted[-1] - counted[jnp.searchsorted(sorted_x, thresholds, side="left")]
+        return jnp.stack([le, ge], -1)
+
+    support = jax.vmap(supports)(batch.order, batch.sorted_x, props.thresholds)
     order = jnp.argsort(support.reshape(-1), stable=True)
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
@@ -174,7 +179,7 @@ def greedy_search(
     """
     batch = sort_batch(x)
     start = (weight > 0).astype(x.dtype)
-    rank = candidate_rank(batch, props, jnp.sum(weight > 0))
+    rank = candidate_rank(batch, props, weight > 0)
 
     def searching(carry):
         c, _, _, stopped = carry

@@ -463,5 +463,14 @@ def test_candidate_rank_orders_by_support_then_position():
     rng = np.random.default_rng(4)
     x = np.round(rng.standard_normal((N, D)), 1)
     props = jax.device_get(_qcut(jnp.asarray(x)))
-    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.asarray(N)))
+    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.ones(N, bool)))
     np.testing.assert_array_equal(got, brute_rank(x, props))
+
+
+def test_candidate_rank_counts_only_samples_with_weight():
+    rng = np.random.default_rng(5)
+    x = np.round(rng.standard_normal((N, D)), 1)
+    valid = rng.uniform(size=N) < 0.6
+    props = jax.device_get(_qcut(jnp.asarray(x)))
+    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.asarray(valid)))
+    np.testing.assert_array_equal(got, brute_rank(x[valid], props))
