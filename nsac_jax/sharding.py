@@ -73,6 +73,10 @@ class SeedPlan:
         return self.mesh.devices.size
 
     @property
+    def devices(self) -> list:
+        return list(self.mesh.devices.flat)
+
+    @property
     def per_device(self) -> int:
         return self.padded // self.num_devices
 
@@ -139,9 +143,49 @@ class SeedPlan:
         return self.gather(self.vmapped(fn)(*args))
 
 
-def plan_seeds(num_seeds: int, devices: int | None = None) -> SeedPlan:
+@dataclasses.dataclass(frozen=True)
+class SequentialPlan:
+    """Seeds run one after another on the host (no vmap over seeds): for envs stepped through a
+    host callback (``sinergym:``), whose worker pool is batched over envs but not over seeds.
+    Same interface as :class:`SeedPlan`; every value stays a host pytree with a seed axis."""
+
+    num_seeds: int
+    num_devices: int = 1
+    is_main: bool = True
+
+    @property
+    def devices(self) -> list:
+        return jax.local_devices()[:1]
+
+    def local_seeds(self) -> list[int]:
+        return list(range(self.num_seeds))
+
+    def put(self, tree):
+        return tree
+
+    def gather(self, tree):
+        return jax.tree.map(lambda x: x if _is_key(x) else np.asarray(x), tree)
+
+    def compile(self, fn, *args):
+        """``fn`` jitted once and applied to each seed's slice in turn; results stacked."""
+        jitted = jax.jit(fn)
+
+        def run(*batched):
+            outs = [jitted(*jax.tree.map(lambda x: x[i], batched)) for i in range(self.num_seeds)]
+            return jax.tree.map(lambda *leaves: jnp.stack(leaves), *outs)
+
+        return run
+
+    def map(self, fn, *host_args):
+        return self.gather(self.compile(fn)(*host_args))
+
+
+def plan_seeds(num_seeds: int, devices: int | None = None, host_bound: bool = False) -> SeedPlan | SequentialPlan:
     """The plan for ``num_seeds`` runs on ``devices`` local devices per process (default all;
-    UsageError beyond what there is). One process with fewer seeds than devices uses ``num_seeds``."""
+    UsageError beyond what there is). One process with fewer seeds than devices uses ``num_seeds``.
+    ``host_bound`` envs (host callbacks) get a :class:`SequentialPlan` instead."""
+    if host_bound:
+        return SequentialPlan(num_seeds)
     local = jax.local_devices()
     if devices is None:
         devices = len(local)

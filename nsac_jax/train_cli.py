@@ -143,7 +143,7 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     -> RunOutcome.
     """
     trainer = ALGOS[algo].make_trainer(config)
-    plan = sharding.plan_seeds(num_seeds, devices)
+    plan = sharding.plan_seeds(num_seeds, devices, host_bound=config.env.startswith("sinergym:"))
     keys = plan.put(seed_keys(base_seed, num_seeds))
     chunk = _chunk_size(config.num_updates)
     t0 = time.perf_counter()
@@ -383,7 +383,7 @@ def cmd_train(args) -> None:
         "complexity": {k: float(np.mean([c[k] for c in complexity])) for k in ("rules", "conditions", "parameters")} if complexity else None,
         "complexity_per_seed": complexity or None,
         "jax_version": jax.__version__,
-        "devices": [str(d) for d in outcome.plan.mesh.devices.flat],
+        "devices": [str(d) for d in outcome.plan.devices],
     }
     if distributed:
         summary["processes"] = jax.process_count()
