@@ -265,6 +265,9 @@ def main(argv=None) -> int:
         return 2
     except SystemExit:
         raise
+    except BrokenPipeError:  # output piped into e.g. `head`, which closed early
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("nsac: interrupted", file=sys.stderr)
         return 130
