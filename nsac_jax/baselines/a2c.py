@@ -149,14 +149,6 @@ class A2CState:
 @dataclasses.dataclass(frozen=True)
 class A2CTrainer(BaselineTrainer):
     @property
-    def actor(self) -> MLP:
-        return MLP(self.config.hidden, out=self.num_actions)
-
-    @property
-    def critic(self) -> MLP:
-        return MLP(self.config.hidden)
-
-    @property
     def optimizer(self) -> optax.GradientTransformation:
         c = self.config
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm),

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 import envs
 from nsac_jax.configbase import ConfigBase, check_env, check_int
+from nsac_jax.critic import MLP
 
 
 def all_finite(*trees) -> jax.Array:
@@ -69,6 +70,16 @@ class BaselineTrainer:
     def run(self, state, num_updates: int):
         """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""
         return jax.lax.scan(self.update, state, None, length=num_updates)
+
+    @property
+    def actor(self) -> MLP:
+        """Policy network of the actor-critic baselines: obs [N, d] -> logits [N, A]."""
+        return MLP(self.config.hidden, out=self.num_actions)
+
+    @property
+    def critic(self) -> MLP:
+        """Value network of the actor-critic baselines: obs [N, d] -> [N]."""
+        return MLP(self.config.hidden)
 
     def policy_json(self, state, spec) -> dict | None:
         """Neural baselines have no policy file format."""

@@ -38,7 +38,7 @@ from nsac_jax import advantages as adv_lib
 from nsac_jax.baselines.a2c import mlp_policy
 from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
 from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
-from nsac_jax.critic import MLP, fit_minibatches
+from nsac_jax.critic import fit_minibatches
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 SCHEDULES = ("constant", "linear")
@@ -116,14 +116,6 @@ class PPOState:
 
 @dataclasses.dataclass(frozen=True)
 class PPOTrainer(BaselineTrainer):
-    @property
-    def actor(self) -> MLP:
-        return MLP(self.config.hidden, out=self.num_actions)
-
-    @property
-    def critic(self) -> MLP:
-        return MLP(self.config.hidden)
-
     @property
     def optimizer(self) -> optax.GradientTransformation:
         c = self.config
