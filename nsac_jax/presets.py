@@ -8,8 +8,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "CartPole-v1": {"total_steps": 500_000},
     "Acrobot-v1": {"total_steps": 1_000_000},
     # Sparse reward: without normalised critic inputs (velocity is ~1/20 the scale of position)
-    # and an entropy bonus the car never reaches the flag (2 seeds, 400k steps: -200 -> ~-105).
-    "MountainCar-v0": {"total_steps": 1_000_000, "normalize_critic_obs": True, "entropy_coef": 0.01},
+    # and an entropy bonus the car never reaches the flag (-200). 10 seeds x 1M steps: gamma 0.99
+    # -119.4 (2 seeds never reach it), entropy 0.02 -122.0, 16 envs x 64 steps -111.6,
+    # gamma 0.995 -110.5 (1 seed never reaches it): the longer horizon is kept.
+    "MountainCar-v0": {"total_steps": 1_000_000, "normalize_critic_obs": True, "entropy_coef": 0.01, "gamma": 0.995},
     # 15-minute steps, observations from month numbers to watts: the critic needs normalised inputs.
     "HVAC-1Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
     "HVAC-5Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
