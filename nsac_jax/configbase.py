@@ -107,3 +107,16 @@ class ConfigBase:
                 raise ValueError(f"config: unknown key {key!r}; known keys: {', '.join(fields)}")
             kwargs[key] = coerce_field(key, _base_type(hints[key]), value)
         return cls(**kwargs)
+
+
+def build_trainer(trainer_cls, config_cls, config):
+    """Type-check ``config``, make its env, validate the config against the env (``ValueError``
+    naming the bad field) and build ``trainer_cls(config, env, env_params, obs_dim, num_actions)``."""
+    import envs
+
+    if not isinstance(config, config_cls):
+        raise TypeError(f"config: expected a {config_cls.__name__}, got {type(config).__name__}")
+    env, env_params = envs.make(config.env)
+    spec = envs.spec(config.env)
+    config.validate(spec.obs_dim)
+    return trainer_cls(config, env, env_params, spec.obs_dim, spec.num_actions)

@@ -19,10 +19,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-import envs
 from nsac_jax import advantages as adv_lib
 from nsac_jax import boosting, propositions
 from nsac_jax.config import NSACConfig
+from nsac_jax.configbase import build_trainer
 from nsac_jax.critic import MLP, fit_minibatches, value_loss
 from nsac_jax.normalize import RunningStats, init_stats, normalize, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
@@ -192,12 +192,7 @@ class Trainer:
 
 def make_trainer(config: NSACConfig) -> Trainer:
     """Validate ``config`` (raises ``ValueError`` naming the bad field) and build its Trainer."""
-    if not isinstance(config, NSACConfig):
-        raise TypeError(f"config: expected an NSACConfig, got {type(config).__name__}")
-    env, env_params = envs.make(config.env)
-    spec = envs.spec(config.env)
-    config.validate(spec.obs_dim)
-    return Trainer(config, env, env_params, spec.obs_dim, spec.num_actions)
+    return build_trainer(Trainer, NSACConfig, config)
 
 
 def make_train(config: NSACConfig):

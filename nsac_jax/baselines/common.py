@@ -9,8 +9,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-import envs
-from nsac_jax.configbase import ConfigBase, check_env, check_int
+from nsac_jax.configbase import ConfigBase, build_trainer, check_env, check_int  # noqa: F401 (build_trainer re-exported)
 from nsac_jax.critic import MLP
 
 
@@ -84,16 +83,6 @@ class BaselineTrainer:
     def policy_json(self, state, spec) -> dict | None:
         """Neural baselines have no policy file format."""
         return None
-
-
-def build_trainer(trainer_cls, config_cls, config):
-    """Type-check ``config``, make its env, validate against the env and build the trainer."""
-    if not isinstance(config, config_cls):
-        raise TypeError(f"config: expected a {config_cls.__name__}, got {type(config).__name__}")
-    env, env_params = envs.make(config.env)
-    spec = envs.spec(config.env)
-    config.validate(spec.obs_dim)
-    return trainer_cls(config, env, env_params, spec.obs_dim, spec.num_actions)
 
 
 def make_train_fn(trainer):
