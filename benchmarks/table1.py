@@ -14,7 +14,7 @@ Writes ``benchmarks/results/table1.json`` and ``table1.md`` (``table1_quick.*`` 
 ``--quick``): mean ± std over seeds per cell, the best of each row in bold, the optimal value
 where one is known (Blackjack, Postman), the paper's own numbers (quoted; only those listed in
 /work/shared/REFERENCE.md are filled in), and each cell's wall time. A cell already in the JSON
-with the same settings is not recomputed, so an interrupted run resumes where it stopped.
+with the same settings (seeds, budget, episodes and the full resolved config) is not recomputed, so an interrupted run resumes where it stopped.
 
 ``--quick``: 2 seeds, 16k env steps (HVAC: 7-day episodes, 8k steps), 10 evaluation episodes,
 on CartPole-v1, Blackjack-v1 and HVAC-1Zone-v0 only: a smoke test of every learner and every
@@ -145,11 +145,11 @@ def main(argv=None) -> int:
         cell_episodes = episodes if not env_id.startswith("HVAC") or args.quick else 5
         for algo in args.algos:
             key = f"{run_id}|{algo}"
-            settings = {"seeds": seeds, "total_steps": budget, "episodes": cell_episodes}
+            config = make_config(algo, run_id, budget)
+            settings = {"seeds": seeds, "total_steps": budget, "episodes": cell_episodes, "config": config.to_dict()}
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue
-            config = make_config(algo, run_id, budget)
             record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
                               exact_blackjack=env_id == "Blackjack-v1")
             store.put(key, settings, record)

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-episodes", type=_int_at_least(0), default=100, help="greedy evaluation episodes per seed (0 skips)")
     t.add_argument("--checkpoint-every", type=_int_at_least(0), default=0, help="save a checkpoint every U updates (0: never)")
     t.add_argument("--resume", default=None, help="continue the run saved in this folder")
-    t.add_argument("--devices", type=_int_at_least(1), default=None, help="devices to shard seeds over (default: all local)")
+    t.add_argument("--devices", type=_int_at_least(1), default=None, help="devices to shard seeds over; with fewer seeds than devices, each seed's envs are split over a device group (default: all local)")
     t.add_argument("--seed", type=_int_at_least(0), default=0, help="base seed S0; seed i's stream depends on S0 and i only")
     t.add_argument("--out", default="runs/latest", help="output folder")
 

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from nsac_jax.sharding import constrain_envs
+
 Act = Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
 
 
@@ -50,7 +52,7 @@ class Transition:
 def reset_runner(key: jax.Array, env, env_params, num_envs: int) -> EnvRunner:
     obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), env_params)
     zeros = jnp.zeros(num_envs, jnp.float32)
-    return EnvRunner(env_state, flat_obs(obs, num_envs), zeros, zeros, jnp.zeros(num_envs, jnp.int32))
+    return constrain_envs(EnvRunner(env_state, flat_obs(obs, num_envs), zeros, zeros, jnp.zeros(num_envs, jnp.int32)))
 
 
 def env_step(key: jax.Array, env, env_params, runner: EnvRunner, action: jax.Array):
@@ -76,6 +78,7 @@ def collect(key: jax.Array, env, env_params, runner: EnvRunner, act: Act, num_st
     """Run ``num_steps`` steps of every env with ``act``. -> (runner, Transition with [S, E] leaves)."""
 
     def one_step(runner, step_key):
+        runner = constrain_envs(runner)
         act_key, env_key = jax.random.split(step_key)
         action, log_probs = act(act_key, runner.obs)
         new_runner, reward, terminated, done, next_obs = env_step(env_key, env, env_params, runner, action)

@@ -8,8 +8,14 @@ seed's numbers are those of a one-device ``jax.vmap`` over a batch of that per-d
 
 * Padding: a run count that is not a multiple of the device count is padded with copies of
   existing runs (row ``i`` of the padded batch is run ``i % num_seeds``); the copies are computed
-  and dropped by :meth:`SeedPlan.gather`. With fewer seeds than devices (one process) only
-  ``num_seeds`` devices are used.
+  and dropped by :meth:`SeedPlan.gather`.
+* Fewer seeds than devices (one process): the mesh is 2-D, ``("seeds", "envs")`` of shape
+  ``(num_seeds, G)``, G the largest divisor of ``num_envs`` with ``num_seeds * G <= D``. The
+  shard_map is manual over "seeds" only; inside, :func:`constrain_envs` (called by the rollout)
+  lays the environment axis over "envs", and XLA's SPMD partitioner splits the env steps and turns
+  the update's sums over samples into all-reduces. That changes the order of float additions, so
+  a seed's numbers drift from a one-device run at the float32 rounding level (measured in
+  ``tests/test_sharding.py``); with ``G = 1`` nothing changes.
 * ``pmap`` is not used (it hung on this machine kind with jax 0.10.2); ``jit`` with
   ``NamedSharding`` in/out shardings also works on jax 0.11.2 but leaves the partitioning to
   XLA's SPMD partitioner, while ``shard_map`` states that every device computes alone.
@@ -33,7 +39,7 @@ from jax.sharding import PartitionSpec as P
 
 from nsac_jax.errors import UsageError
 
-AXIS = "seeds"
+AXIS, ENV_AXIS = "seeds", "envs"
 ENV_COORDINATOR, ENV_NUM_PROCESSES, ENV_PROCESS_ID = "NSAC_COORDINATOR", "NSAC_NUM_PROCESSES", "NSAC_PROCESS_ID"
 
 
@@ -56,13 +62,23 @@ def initialize_distributed() -> bool:
     return True
 
 
+def constrain_envs(tree):
+    """Lay the leading (environment) axis of every leaf over the mesh axis "envs" when the
+    surrounding computation runs on a :class:`SeedPlan` mesh with one; otherwise ``tree`` as is."""
+    mesh = jax.sharding.get_abstract_mesh()
+    if mesh.empty or ENV_AXIS not in mesh.axis_names or mesh.shape[ENV_AXIS] == 1:
+        return tree
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, P(ENV_AXIS)), tree)
+
+
 def _is_key(x) -> bool:
     return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
 @dataclasses.dataclass(frozen=True)
 class SeedPlan:
-    """``num_seeds`` runs padded to ``padded`` rows over the 1-D device ``mesh`` (axis "seeds")."""
+    """``num_seeds`` runs padded to ``padded`` rows over the device ``mesh`` of axes
+    ("seeds", "envs"): seeds split over the first, each seed's environments over the second."""
 
     mesh: Mesh
     num_seeds: int
@@ -73,12 +89,18 @@ class SeedPlan:
         return self.mesh.devices.size
 
     @property
+    def env_devices(self) -> int:
+        """Devices sharing one seed's environments (1 unless seeds are fewer than devices)."""
+        return self.mesh.shape[ENV_AXIS]
+
+    @property
     def devices(self) -> list:
         return list(self.mesh.devices.flat)
 
     @property
     def per_device(self) -> int:
-        return self.padded // self.num_devices
+        """Runs computed per device group of the "seeds" axis."""
+        return self.padded // self.mesh.shape[AXIS]
 
     @property
     def sharding(self) -> NamedSharding:
@@ -129,8 +151,10 @@ class SeedPlan:
         return jax.tree.map(one, tree)
 
     def vmapped(self, fn):
-        """``jax.vmap(fn)`` over the seed axis, each device on its own block (jitted shard_map)."""
-        mapped = jax.shard_map(jax.vmap(fn), mesh=self.mesh, in_specs=P(AXIS), out_specs=P(AXIS), check_vma=False)
+        """``jax.vmap(fn)`` over the seed axis, each device group on its own block (jitted
+        shard_map, manual over "seeds"; "envs" is left to the SPMD partitioner)."""
+        mapped = jax.shard_map(jax.vmap(fn), mesh=self.mesh, in_specs=P(AXIS), out_specs=P(AXIS),
+                               axis_names={AXIS}, check_vma=False)
         return jax.jit(mapped)
 
     def compile(self, fn, *args):
@@ -151,6 +175,7 @@ class SequentialPlan:
 
     num_seeds: int
     num_devices: int = 1
+    env_devices: int = 1
     is_main: bool = True
 
     @property
@@ -180,10 +205,12 @@ class SequentialPlan:
         return self.gather(self.compile(fn)(*host_args))
 
 
-def plan_seeds(num_seeds: int, devices: int | None = None, host_bound: bool = False) -> SeedPlan | SequentialPlan:
-    """The plan for ``num_seeds`` runs on ``devices`` local devices per process (default all;
-    UsageError beyond what there is). One process with fewer seeds than devices uses ``num_seeds``.
-    ``host_bound`` envs (host callbacks) get a :class:`SequentialPlan` instead."""
+def plan_seeds(num_seeds: int, devices: int | None = None, host_bound: bool = False,
+               num_envs: int = 1) -> SeedPlan | SequentialPlan:
+    """The plan for ``num_seeds`` runs of ``num_envs`` environments each on ``devices`` local
+    devices per process (default all; UsageError beyond what there is). One process with fewer
+    seeds than devices gives each seed a group of devices that split its environments (module
+    docstring). ``host_bound`` envs (host callbacks) get a :class:`SequentialPlan` instead."""
     if host_bound:
         return SequentialPlan(num_seeds)
     local = jax.local_devices()
@@ -191,12 +218,15 @@ def plan_seeds(num_seeds: int, devices: int | None = None, host_bound: bool = Fa
         devices = len(local)
     if not 1 <= devices <= len(local):
         raise UsageError(f"--devices: expected an integer in [1, {len(local)}] (local devices), got {devices}")
-    if jax.process_count() == 1:
-        devices = min(devices, num_seeds)
+    env_devices = 1
+    if jax.process_count() == 1 and num_seeds < devices:
+        env_devices = max(g for g in range(1, devices // num_seeds + 1) if num_envs % g == 0)
+        devices = num_seeds * env_devices
     per_process = {}
     for d in jax.devices():
         per_process.setdefault(d.process_index, []).append(d)
     chosen = [d for p in sorted(per_process) for d in sorted(per_process[p], key=lambda d: d.id)[:devices]]
-    total = len(chosen)
-    padded = -(-num_seeds // total) * total
-    return SeedPlan(Mesh(np.array(chosen), (AXIS,)), num_seeds, padded)
+    seed_groups = len(chosen) // env_devices
+    padded = -(-num_seeds // seed_groups) * seed_groups
+    mesh = Mesh(np.array(chosen).reshape(seed_groups, env_devices), (AXIS, ENV_AXIS))
+    return SeedPlan(mesh, num_seeds, padded)

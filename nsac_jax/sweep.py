@@ -64,7 +64,7 @@ def run_sweep(base_config, grid: dict, num_seeds: int, base_seed: int = 0, eval_
     trainer = ALGOS[algo].make_trainer(base_config)
     names = list(grid)
     num_runs = len(points) * num_seeds
-    plan = sharding.plan_seeds(num_runs, devices)
+    plan = sharding.plan_seeds(num_runs, devices, num_envs=base_config.num_envs)
     seed_of_run = np.tile(np.arange(num_seeds), len(points))
     base = jax.random.key(base_seed)
     keys = jnp.stack([jax.random.fold_in(base, int(s)) for s in range(num_seeds)])[seed_of_run]

@@ -143,7 +143,8 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     -> RunOutcome.
     """
     trainer = ALGOS[algo].make_trainer(config)
-    plan = sharding.plan_seeds(num_seeds, devices, host_bound=config.env.startswith("sinergym:"))
+    plan = sharding.plan_seeds(num_seeds, devices, host_bound=config.env.startswith("sinergym:"),
+                               num_envs=config.num_envs)
     keys = plan.put(seed_keys(base_seed, num_seeds))
     chunk = _chunk_size(config.num_updates)
     t0 = time.perf_counter()
@@ -165,7 +166,8 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     t1 = time.perf_counter()
     run = plan.compile(lambda s: trainer.run(s, chunk), state)
     compile_seconds = init_seconds + time.perf_counter() - t1
-    log(f"compiled in {compile_seconds:.1f} s; {config.num_updates} updates of {config.steps_per_update} env steps per seed, {num_seeds} seed(s) on {plan.num_devices} device(s)")
+    log(f"compiled in {compile_seconds:.1f} s; {config.num_updates} updates of {config.steps_per_update} env steps per seed, {num_seeds} seed(s) on {plan.num_devices} device(s)"
+        + (f", each seed's {config.num_envs} envs split over {plan.env_devices}" if plan.env_devices > 1 else ""))
 
     def merged():
         return {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}

@@ -37,25 +37,36 @@ SHARDED_SCRIPT = textwrap.dedent("""
     from nsac_jax.train_cli import seed_keys
     tr = make_trainer(NSACConfig(env="CartPole-v1", **json.loads(sys.argv[1])))
     plain = lambda x: np.asarray(jax.random.key_data(x)) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else np.asarray(x)
+    reduces = {}
     def sharded(n, d):
-        plan = sharding.plan_seeds(n, d)
+        plan = sharding.plan_seeds(n, d, num_envs=tr.config.num_envs)
         keys = plan.put(seed_keys(0, n))
         state = plan.compile(tr.init, keys)(keys)
-        out = plan.gather(plan.compile(lambda s: tr.run(s, 4), state)(state))
+        run = plan.compile(lambda s: tr.run(s, 4), state)
+        out = plan.gather(run(state))
+        reduces[n] = "all-reduce" in run.as_text()
         return plan, [plain(x) for x in jax.tree.leaves(out)]
     p5, five = sharded(5, 4)     # 5 seeds on 4 devices: padded to 8, 2 per device
     p4, four = sharded(4, 2)     # 4 seeds on 2 devices: 2 per device
+    p1, one_env4 = sharded(1, 4)   # 1 seed: its 4 envs split over 4 devices
+    p2, two_env2 = sharded(2, 4)   # 2 seeds x 2 devices each
+    p3, three = sharded(3, 4)      # 3 seeds: 3 devices, envs not split (4 // 3 = 1)
     keys = seed_keys(0, 2)       # unsharded, one device, 2 seeds
     state = jax.jit(jax.vmap(tr.init))(keys)
     one = [plain(x) for x in jax.tree.leaves(jax.jit(jax.vmap(lambda s: tr.run(s, 4)))(state))]
     same = all(np.array_equal(a[:4], b, equal_nan=True) for a, b in zip(five, four))
-    def maxdiff(xs, ys):
-        return max(float(np.nanmax(np.abs(a[:2].astype(np.float64) - b.astype(np.float64)))) for a, b in zip(xs, ys))
+    def maxdiff(xs, ys, k=2):  # over the first k seeds
+        return max(float(np.nanmax(np.abs(a[:k].astype(np.float64) - b[:k].astype(np.float64)))) for a, b in zip(xs, ys))
     print(json.dumps({"padded": p5.padded, "devices5": p5.num_devices, "per_device": p5.per_device,
                       "shapes5": sorted({x.shape[0] for x in five}), "same_equal_per_device": same,
                       "identical_leaves_vs_one_device": sum(np.array_equal(a[:2], b, equal_nan=True) for a, b in zip(five, one)),
-                      "leaves": len(one), "returns5": five[-6].tolist() if False else None,
-                      "max_abs_diff_vs_one_device": maxdiff(five, one)}))
+                      "leaves": len(one),
+                      "max_abs_diff_vs_one_device": maxdiff(five, one),
+                      "meshes": [dict(p.mesh.shape) for p in (p1, p2, p3)],
+                      "all_reduce": [reduces[n] for n in (1, 2, 3)],
+                      "env_split_vs_one_device": [maxdiff(x, one, 1) for x in (one_env4, two_env2)],
+                      "env_split_identical_leaves": [sum(np.array_equal(a[:1], b[:1], equal_nan=True) for a, b in zip(x, three))
+                                                     for x in (one_env4, two_env2)]}))
 """)
 
 
@@ -73,6 +84,13 @@ def test_sharded_runs_match_per_seed_and_pad_nondivisible_counts():
     # on this tiny run only the float state drifts, at the float32 rounding level for the critic
     assert r["identical_leaves_vs_one_device"] >= r["leaves"] // 2
     assert r["max_abs_diff_vs_one_device"] < 5.0     # includes discrete threshold picks
+    # fewer seeds than devices: each seed's envs are split over a group of devices, and the
+    # update's sums over samples become all-reduces; without a split (3 seeds) there are none
+    assert r["meshes"] == [{"seeds": 1, "envs": 4}, {"seeds": 2, "envs": 2}, {"seeds": 3, "envs": 1}]
+    assert r["all_reduce"] == [True, True, False]
+    # the split reorders float sums: the same float32-level drift as any multi-device run
+    assert max(r["env_split_vs_one_device"]) < 5.0
+    assert min(r["env_split_identical_leaves"]) >= r["leaves"] // 2
 
 
 def test_plan_on_one_device_pads_and_rejects_too_many_devices():

@@ -1,0 +1,110 @@
+"""Hyperparameter sweeps (nsac_jax/sweep.py, benchmarks/sweep.py): every grid point of one compiled
+batch trains what a separate ``run_training`` of that config trains, rows come out in grid order,
+and bad grids are refused with the field named."""
+
+import csv
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nsac_jax.config import NSACConfig
+from nsac_jax.errors import UsageError
+from nsac_jax.sweep import grid_points, run_sweep, with_hyper
+from nsac_jax.train import make_trainer
+from nsac_jax.train_cli import run_training, seed_keys
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(env="CartPole-v1", num_envs=4, rollout_steps=16, total_steps=4 * 16 * 6, num_rules=3, max_conditions=2)
+
+
+def test_grid_points_are_the_cartesian_product_in_key_order():
+    points = grid_points({"kl_coef": [1.0, 5.0], "gamma": [0.9, 0.99, 0.999]})
+    assert len(points) == 6
+    assert points[0] == {"kl_coef": 1.0, "gamma": 0.9} and points[-1] == {"kl_coef": 5.0, "gamma": 0.999}
+    assert points[1] == {"kl_coef": 1.0, "gamma": 0.99}
+
+
+@pytest.mark.parametrize("grid, match", [
+    ({"num_rules": [3, 4]}, "num_rules.*cannot vary"),
+    ({"gamma": []}, "gamma expected a non-empty list"),
+    ({"gamma": 0.9}, "gamma expected a non-empty list"),
+    ({"gamma": [0.9, 1.5]}, r"grid point \{'gamma': 1.5\}.*gamma"),
+])
+def test_bad_grids_are_refused_naming_the_field(grid, match):
+    with pytest.raises(UsageError, match=match):
+        run_sweep(NSACConfig(**TINY), grid, 1, eval_episodes=0, log=lambda m: None)
+
+
+def test_each_grid_point_trains_what_a_separate_run_of_its_config_trains():
+    grid = {"kl_coef": [0.5, 5.0], "entropy_coef": [0.05]}
+    base = NSACConfig(**TINY)
+    result = run_sweep(base, grid, 2, base_seed=3, eval_episodes=2, log=lambda m: None)
+    rows, curves = result["rows"], result["curves"]
+    assert [(r["kl_coef"], r["entropy_coef"]) for r in rows] == [(0.5, 0.05), (5.0, 0.05)]
+    assert curves.shape == (4, base.num_updates)
+    assert all(len(r["final_return_per_seed"]) == 2 for r in rows)
+    # the two points' seeds train differently from update 2 on...
+    assert not np.array_equal(curves[0:2, :2], curves[2:4, :2])
+    # ...and the second point's rows are what a separate run of its config gives. A batch of 4
+    # runs instead of 2 reassociates float32 sums, which can flip a threshold choice from update
+    # 3 on (test_traced_... checks equal batches in full); the first two updates' returns pin
+    # the seed streams and which rows got which hyperparameters
+    alone = run_training(dataclasses.replace(base, **grid_points(grid)[1]), 2, 3, log=lambda m: None)
+    expected = np.asarray(alone.metrics["return_mean"])           # [2 seeds, updates]
+    np.testing.assert_allclose(curves[2:4, :2], expected[:, :2], rtol=1e-5, equal_nan=True)
+
+
+def test_traced_hyperparameters_compute_what_the_static_config_computes():
+    point = {"gamma": 0.95, "kl_coef": 2.0, "entropy_coef": 0.02, "critic_lr": 1e-3, "actor_reg": 0.01}
+    static = make_trainer(NSACConfig(**TINY, **point))
+    traced = make_trainer(NSACConfig(**TINY))
+    keys = seed_keys(0, 2)
+    hyper = {k: jnp.full(2, v, jnp.float32) for k, v in point.items()}
+
+    def run_static(key):
+        return static.run(static.init(key), 3)
+
+    def run_traced(key, h):
+        t = with_hyper(traced, h)
+        return t.run(t.init(key), 3)
+
+    a = jax.jit(jax.vmap(run_static))(keys)
+    b = jax.jit(jax.vmap(run_traced))(keys, hyper)
+    ea, eb = a[0].ensemble, b[0].ensemble
+    np.testing.assert_array_equal(np.asarray(ea.features), np.asarray(eb.features))
+    np.testing.assert_allclose(np.asarray(ea.weights), np.asarray(eb.weights), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(a[1]["return_mean"]), np.asarray(b[1]["return_mean"]), equal_nan=True)
+
+
+def test_sweep_script_writes_one_row_per_grid_point(tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        'env = "CartPole-v1"\nseeds = 2\nseed = 0\neval_episodes = 2\n'
+        "[config]\nnum_envs = 4\nrollout_steps = 16\ntotal_steps = 128\nnum_rules = 2\nmax_conditions = 2\n"
+        "[grid]\ncritic_lr = [1e-3, 2.5e-3]\ngamma = [0.9, 0.99]\n"
+    )
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "benchmarks/sweep.py", "--grid", str(grid), "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with open(out / "sweep.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(float(r["critic_lr"]), float(r["gamma"])) for r in rows] == [
+        (1e-3, 0.9), (1e-3, 0.99), (2.5e-3, 0.9), (2.5e-3, 0.99)]
+    summary = json.loads((out / "sweep.json").read_text())
+    assert summary["runs"] == 8 and len(summary["rows"]) == 4
+    with open(out / "sweep_curves.csv") as f:
+        assert sum(1 for _ in f) == 1 + 8 * 2       # header + runs x updates
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid]\nnum_envs = [4, 8]\n")
+    proc = subprocess.run([sys.executable, "benchmarks/sweep.py", "--grid", str(bad), "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "num_envs" in proc.stderr
