@@ -37,4 +37,5 @@ def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
 def normalize(stats: RunningStats, x: jax.Array) -> jax.Array:
     """``clip((x - mean) / std, -10, 10)``; features with no spread yet are only centred."""
     var = stats.m2 / jnp.maximum(stats.count, 1.0)
-    return jnp.clip((x - stats.mean) / jnp.sqrt(var + 1e-8), -CLIP, CLIP)
+    std = jnp.where(var > 0.0, jnp.sqrt(var + 1e-8), 1.0)
+    return jnp.clip((x - stats.mean) / std, -CLIP, CLIP)

@@ -102,6 +102,13 @@ def test_configs_use_zoo_values_per_env_and_validate_eagerly():
     assert (cart.lr, cart.batch_size, cart.buffer_size, cart.target_update_interval, cart.rollout_steps,
             cart.gradient_steps, cart.hidden) == (2.3e-3, 64, 100_000, 10, 256, 128, (256, 256))
     assert a2c.A2CConfig().num_envs == 8 and a2c.A2CConfig(env="MountainCar-v0").num_envs == 16
+    # observation normalisation: the zoo's VecNormalize for A2C/PPO on Acrobot and MountainCar,
+    # ours on the HVAC surrogates, off elsewhere (and for DQN on classic control, as in the zoo)
+    for cls in (ppo.PPOConfig, a2c.A2CConfig):
+        assert [cls(env=e).normalize_obs for e in ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "HVAC-5Zone-v0")] == [
+            False, True, True, True]
+    assert [dqn.DQNConfig(env=e).normalize_obs for e in ("Acrobot-v1", "HVAC-1Zone-v0")] == [False, True]
+    assert ppo.PPOConfig(env="Acrobot-v1", normalize_obs=False).normalize_obs is False
     # explicit values win over the zoo; from_dict(to_dict()) round-trips
     c = ppo.PPOConfig(env="Acrobot-v1", num_envs=4, rollout_steps=32)
     assert ppo.PPOConfig.from_dict(c.to_dict()) == c
@@ -121,6 +128,36 @@ def test_configs_use_zoo_values_per_env_and_validate_eagerly():
         ppo.PPOConfig.from_dict({"num_envs": 2.5})
     with pytest.raises(ValueError, match="unknown key 'num_rules'"):
         a2c.A2CConfig.from_dict({"num_rules": 3})
+
+
+@pytest.mark.parametrize("algo", ["a2c", "ppo", "dqn"])
+def test_normalize_obs_feeds_the_networks_running_normalised_observations(algo):
+    from nsac_jax.normalize import normalize
+
+    extra = {"dqn": dict(rollout_steps=8, learning_starts=0, gradient_steps=2, buffer_size=1000, batch_size=16)}.get(algo, {})
+    config = ALGOS[algo].config_cls(env="MountainCar-v0", num_envs=4, total_steps=4 * 64, normalize_obs=True, **extra)
+    trainer = ALGOS[algo].make_trainer(config)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    assert float(state.obs_stats.count) == config.num_envs          # seeded with the reset observations
+    state, _ = jax.jit(lambda s: trainer.run(s, 2))(state)
+    assert float(state.obs_stats.count) == config.num_envs * (1 + 2 * config.rollout_steps)
+    obs = jnp.array([[-0.5, 0.0], [-1.1, 0.05], [0.4, -0.06]], jnp.float32)
+    params = state.params if algo == "dqn" else (state.params[0] if algo == "ppo" else state.actor_params)
+    net = trainer.q_network if algo == "dqn" else trainer.actor
+    expected = jnp.argmax(net.apply(params, normalize(state.obs_stats, obs)), axis=-1)
+    np.testing.assert_array_equal(np.asarray(trainer.greedy(state, obs)), np.asarray(expected))
+    # MountainCar's velocity is ~1e-2 and its position ~1: normalised, both are O(1)
+    z = normalize(state.obs_stats, obs)
+    assert float(jnp.max(jnp.abs(z[:, 1]))) > 1.0
+
+
+def test_normalize_centres_features_without_spread_and_scales_the_rest():
+    from nsac_jax.normalize import init_stats, normalize, update_stats
+
+    stats = update_stats(init_stats(2), jnp.array([[1.0, 5.0], [3.0, 5.0]]))
+    z = np.asarray(normalize(stats, jnp.array([[2.0, 7.0], [4.0, 5.0]])))
+    np.testing.assert_allclose(z[:, 0], [0.0, 2.0], atol=1e-4)      # mean 2, std 1
+    np.testing.assert_allclose(z[:, 1], [2.0, 0.0])                 # no spread yet: centred only
 
 
 def test_cli_rejects_flags_that_are_not_settings_of_the_algo(capsys):

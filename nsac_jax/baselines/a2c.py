@@ -13,12 +13,15 @@ vf_coef 0.5, max_grad_norm 0.5, RMSprop alpha 0.99 eps 1e-5, pi/vf nets 64x64 ta
 | env | num_envs | total_steps | zoo note |
 | --- | --- | --- | --- |
 | CartPole-v1 | 8 | 500k | |
-| Acrobot-v1 | 16 | 500k | zoo also uses VecNormalize (not done here) |
-| MountainCar-v0 | 16 | 1M | zoo also uses VecNormalize (not done here) |
+| Acrobot-v1 | 16 | 500k | + normalize_obs (zoo: VecNormalize) |
+| MountainCar-v0 | 16 | 1M | + normalize_obs (zoo: VecNormalize) |
+| HVAC surrogates (no zoo entry) | 8 | 1M | SB3 defaults + normalize_obs |
 | others (no zoo entry) | 8 | 1M | SB3 defaults |
 
-Deviations from SB3: actor and critic have separate optimizers, so the gradient-norm clip is
-per network rather than over both; no observation/reward normalisation.
+``normalize_obs`` (:class:`~nsac_jax.baselines.common.NeuralConfig`): both networks see
+observations normalised by running statistics, updated after each rollout. Deviations from SB3:
+actor and critic have separate optimizers, so the gradient-norm clip is per network rather than
+over both; VecNormalize's reward normalisation is not done.
 """
 
 from __future__ import annotations
@@ -34,9 +37,11 @@ import optax
 from flax import struct
 
 from nsac_jax import advantages as adv_lib
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, make_train_fn
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, make_train_fn,
+                                       obs_input, observed_stats)
 from nsac_jax.configbase import check_bool, check_float, check_hidden
 from nsac_jax.critic import MLP
+from nsac_jax.normalize import RunningStats
 from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, reset_runner
 
 
@@ -44,11 +49,16 @@ from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, rese
 # The shared pieces: an MLP softmax policy and one A2C actor update with a pluggable critic.
 
 
-def mlp_policy(actor: MLP, params):
-    """``act(key, obs [E, d]) -> (actions [E], log_probs [E, A])`` of the softmax of ``actor``."""
+def _raw(obs: jax.Array) -> jax.Array:
+    return obs
+
+
+def mlp_policy(actor: MLP, params, inputs: Callable[[jax.Array], jax.Array] = _raw):
+    """``act(key, obs [E, d]) -> (actions [E], log_probs [E, A])`` of the softmax of ``actor``
+    applied to ``inputs(obs)`` (e.g. normalised observations)."""
 
     def act(key, obs):
-        logits = actor.apply(params, obs)
+        logits = actor.apply(params, inputs(obs))
         return jax.random.categorical(key, logits).astype(jnp.int32), jax.nn.log_softmax(logits)
 
     return act
@@ -75,13 +85,15 @@ def a2c_step(
     num_steps: int,
     critic_step: Callable[[jax.Array, Transition], tuple[jax.Array, Any]],
     entropy_coef: float,
+    inputs: Callable[[jax.Array], jax.Array] = _raw,
 ):
-    """One A2C update: collect ``num_steps`` steps with the actor, ``critic_step(key, traj) ->
-    (advantages [S, E], aux)`` (which also trains the critic), one optimizer step of the actor.
-    -> (runner, actor_params, actor_opt_state, traj, aux)."""
-    runner, traj = collect(rollout_key, env, env_params, runner, mlp_policy(actor, actor_params), num_steps)
+    """One A2C update: collect ``num_steps`` steps with the actor (which sees ``inputs(obs)``),
+    ``critic_step(key, traj) -> (advantages [S, E], aux)`` (which also trains the critic), one
+    optimizer step of the actor. -> (runner, actor_params, actor_opt_state, traj, aux)."""
+    runner, traj = collect(rollout_key, env, env_params, runner, mlp_policy(actor, actor_params, inputs), num_steps)
     adv, aux = critic_step(critic_key, traj)
-    grads = jax.grad(lambda p: policy_loss(actor, p, traj.obs, traj.action, adv, entropy_coef))(actor_params)
+    obs = inputs(traj.obs)
+    grads = jax.grad(lambda p: policy_loss(actor, p, obs, traj.action, adv, entropy_coef))(actor_params)
     updates, actor_opt_state = optimizer.update(grads, actor_opt_state, actor_params)
     return runner, optax.apply_updates(actor_params, updates), actor_opt_state, traj, aux
 
@@ -91,7 +103,7 @@ def a2c_step(
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig(BaselineConfig):
+class A2CConfig(NeuralConfig):
     """A2C settings; ``None`` fields take the env's zoo/default value (module docstring).
 
     ``num_envs`` x ``rollout_steps`` (SB3's n_steps) env steps per update for ``total_steps`` per
@@ -102,10 +114,10 @@ class A2CConfig(BaselineConfig):
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
         "CartPole-v1": {"num_envs": 8, "total_steps": 500_000},
-        "Acrobot-v1": {"num_envs": 16, "total_steps": 500_000},
-        "MountainCar-v0": {"num_envs": 16, "total_steps": 1_000_000},
+        "Acrobot-v1": {"num_envs": 16, "total_steps": 500_000, "normalize_obs": True},
+        "MountainCar-v0": {"num_envs": 16, "total_steps": 1_000_000, "normalize_obs": True},
     }
-    DEFAULTS: ClassVar[dict[str, Any]] = {"num_envs": 8, "total_steps": 1_000_000}
+    DEFAULTS: ClassVar[dict[str, Any]] = {"num_envs": 8, "total_steps": 1_000_000, "normalize_obs": False}
 
     env: str = "CartPole-v1"
     num_envs: int | None = None
@@ -142,6 +154,7 @@ class A2CState:
     actor_opt_state: Any
     critic_params: Any
     critic_opt_state: Any
+    obs_stats: RunningStats
     key: jax.Array
     update: jax.Array
 
@@ -161,21 +174,23 @@ class A2CTrainer(BaselineTrainer):
         critic_params = self.critic.init(critic_key, runner.obs)
         opt = self.optimizer
         return A2CState(runner, actor_params, opt.init(actor_params), critic_params, opt.init(critic_params),
-                        key, jnp.zeros((), jnp.int32))
+                        initial_stats(runner.obs), key, jnp.zeros((), jnp.int32))
 
     def update(self, state: A2CState, _=None):
         c = self.config
         key, rollout_key, critic_key = jax.random.split(state.key, 3)
         critic, opt = self.critic, self.optimizer
+        inputs = obs_input(c, state.obs_stats)
 
         def critic_step(_key, traj):
-            values = critic.apply(state.critic_params, traj.obs)
-            next_values = critic.apply(state.critic_params, traj.next_obs)
+            obs = inputs(traj.obs)
+            values = critic.apply(state.critic_params, obs)
+            next_values = critic.apply(state.critic_params, inputs(traj.next_obs))
             adv, targets = adv_lib.advantages("gae", values, next_values, traj.reward, traj.terminated, traj.done,
                                               c.gamma, c.gae_lambda)
 
             def loss(p):
-                return c.vf_coef * jnp.mean((critic.apply(p, traj.obs) - targets) ** 2)
+                return c.vf_coef * jnp.mean((critic.apply(p, obs) - targets) ** 2)
 
             value_loss, grads = jax.value_and_grad(loss)(state.critic_params)
             updates, opt_state = opt.update(grads, state.critic_opt_state, state.critic_params)
@@ -185,7 +200,7 @@ class A2CTrainer(BaselineTrainer):
 
         runner, actor_params, actor_opt_state, traj, (critic_params, critic_opt_state, value_loss) = a2c_step(
             rollout_key, critic_key, self.env, self.env_params, state.runner, self.actor, opt,
-            state.actor_params, state.actor_opt_state, c.rollout_steps, critic_step, c.ent_coef,
+            state.actor_params, state.actor_opt_state, c.rollout_steps, critic_step, c.ent_coef, inputs,
         )
         probs = jnp.exp(traj.log_probs)
         metrics = {
@@ -195,11 +210,13 @@ class A2CTrainer(BaselineTrainer):
             "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
             "finite": all_finite(actor_params, critic_params),
         }
-        state = A2CState(runner, actor_params, actor_opt_state, critic_params, critic_opt_state, key, state.update + 1)
+        state = A2CState(runner, actor_params, actor_opt_state, critic_params, critic_opt_state,
+                         observed_stats(state.obs_stats, traj.obs), key, state.update + 1)
         return state, metrics
 
     def greedy(self, state: A2CState, obs: jax.Array) -> jax.Array:
-        return jnp.argmax(self.actor.apply(state.actor_params, obs), axis=-1).astype(jnp.int32)
+        logits = self.actor.apply(state.actor_params, obs_input(self.config, state.obs_stats)(obs))
+        return jnp.argmax(logits, axis=-1).astype(jnp.int32)
 
 
 def make_trainer(config: A2CConfig) -> A2CTrainer:

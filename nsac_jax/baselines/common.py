@@ -9,8 +9,9 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from nsac_jax.configbase import ConfigBase, build_trainer, check_env, check_int  # noqa: F401 (build_trainer re-exported)
+from nsac_jax.configbase import ConfigBase, build_trainer, check_bool, check_env, check_int  # noqa: F401 (build_trainer re-exported)
 from nsac_jax.critic import MLP
+from nsac_jax.normalize import RunningStats, init_stats, normalize, update_stats
 
 
 def all_finite(*trees) -> jax.Array:
@@ -31,10 +32,12 @@ class BaselineConfig(ConfigBase):
     and ``config.json`` hold the resolved values); the result is validated at once."""
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {}
+    LOCAL: ClassVar[dict[str, dict[str, Any]]] = {}  # our values for envs the zoo does not cover
     DEFAULTS: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self):
-        preset = {**self.DEFAULTS, **self.ZOO.get(self.env, {})} if isinstance(self.env, str) else dict(self.DEFAULTS)
+        tables = (self.LOCAL, self.ZOO) if isinstance(self.env, str) else ()
+        preset = {**self.DEFAULTS, **{k: v for t in tables for k, v in t.get(self.env, {}).items()}}
         for f in dataclasses.fields(self):
             if getattr(self, f.name) is None and f.name in preset:
                 object.__setattr__(self, f.name, preset[f.name])
@@ -54,6 +57,42 @@ class BaselineConfig(ConfigBase):
         for name in ("num_envs", "rollout_steps", "total_steps"):
             check_int(name, getattr(self, name), 1)
         return self
+
+
+@dataclasses.dataclass(frozen=True)
+class NeuralConfig(BaselineConfig):
+    """Base of the neural baselines' configs: ``normalize_obs`` feeds the networks observations
+    normalised by running statistics (SB3's VecNormalize on observations, which the zoo uses for
+    Acrobot and MountainCar), default on for the HVAC surrogates, whose raw readings span watts
+    to months (``LOCAL``)."""
+
+    LOCAL: ClassVar[dict[str, dict[str, Any]]] = {
+        "HVAC-1Zone-v0": {"normalize_obs": True}, "HVAC-5Zone-v0": {"normalize_obs": True},
+    }
+
+    normalize_obs: bool | None = None  # None: the env's table value, else False (DEFAULTS)
+
+    def validate(self, obs_dim: int | None = None):
+        super().validate(obs_dim)
+        check_bool("normalize_obs", self.normalize_obs)
+        return self
+
+
+def obs_input(config: NeuralConfig, stats: RunningStats):
+    """``obs [..., d] -> network input``: normalised by ``stats`` when ``config.normalize_obs``."""
+    if config.normalize_obs:
+        return lambda obs: normalize(stats, obs)
+    return lambda obs: obs
+
+
+def initial_stats(obs: jax.Array) -> RunningStats:
+    """Running statistics seeded with the reset observations ``obs [E, d]``."""
+    return update_stats(init_stats(obs.shape[-1]), obs)
+
+
+def observed_stats(stats: RunningStats, obs: jax.Array) -> RunningStats:
+    """``stats`` merged with a rollout's observations ``obs [S, E, d]`` (for the next update)."""
+    return update_stats(stats, obs.reshape(-1, obs.shape[-1]))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,7 +21,9 @@ Defaults per env (``DQNConfig.ZOO``, rl-baselines3-zoo ``hyperparams/dqn.yml``; 
 | MountainCar-v0 | 4e-3 | 128 | 10k | 1000 | 0.98 | 600 | 16 | 8 | 0.2 | 0.07 | 120k |
 | others (SB3 defaults; buffer 100k, not 1M) | 1e-4 | 32 | 100k | 100 | 0.99 | 10000 | 4 | 1 | 0.1 | 0.05 | 1M |
 
-(SB3's default net for others is 64x64.) Epsilon is held for the whole of one collection phase
+(SB3's default net for others is 64x64.) On the HVAC surrogates (no zoo entry) the Q-network
+sees observations normalised by running statistics (``normalize_obs``, updated after each
+collection; the replay buffer keeps raw observations, normalised when sampled). Epsilon is held for the whole of one collection phase
 (the value at its first step); with ``train_freq`` 256 that is coarser than SB3's per-step value.
 """
 
@@ -36,16 +38,18 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, linear_schedule,
+                                       make_train_fn, obs_input, observed_stats)
 from nsac_jax.configbase import check_float, check_hidden, check_int
 from nsac_jax.critic import MLP
+from nsac_jax.normalize import RunningStats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 _ZOO_NET = (256, 256)
 
 
 @dataclasses.dataclass(frozen=True)
-class DQNConfig(BaselineConfig):
+class DQNConfig(NeuralConfig):
     """DQN settings; ``None`` fields take the env's zoo/default value (module docstring)."""
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
@@ -65,7 +69,7 @@ class DQNConfig(BaselineConfig):
     DEFAULTS: ClassVar[dict[str, Any]] = dict(
         lr=1e-4, batch_size=32, buffer_size=100_000, learning_starts=100, gamma=0.99, target_update_interval=10_000,
         rollout_steps=4, gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.05, hidden=(64, 64),
-        total_steps=1_000_000,
+        total_steps=1_000_000, normalize_obs=False,
     )
 
     env: str = "CartPole-v1"
@@ -125,6 +129,7 @@ class DQNState:
     target_params: Any
     opt_state: Any
     replay: Replay
+    obs_stats: RunningStats
     key: jax.Array
     update: jax.Array
 
@@ -160,7 +165,8 @@ class DQNTrainer(BaselineTrainer):
         replay = Replay(jnp.zeros((n, d), jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32),
                         jnp.zeros((n, d), jnp.float32), jnp.zeros(n, jnp.float32),
                         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-        return DQNState(runner, params, params, self.optimizer.init(params), replay, key, jnp.zeros((), jnp.int32))
+        return DQNState(runner, params, params, self.optimizer.init(params), replay, initial_stats(runner.obs), key,
+                        jnp.zeros((), jnp.int32))
 
     def epsilon(self, env_steps: jax.Array) -> jax.Array:
         c = self.config
@@ -176,10 +182,11 @@ class DQNTrainer(BaselineTrainer):
         steps_after = steps_before + c.steps_per_update
         eps = self.epsilon(steps_before)
         params = state.params
+        inputs = obs_input(c, state.obs_stats)
 
         def act(k, obs):
             explore_key, action_key = jax.random.split(k)
-            greedy = jnp.argmax(q.apply(params, obs), axis=-1).astype(jnp.int32)
+            greedy = jnp.argmax(q.apply(params, inputs(obs)), axis=-1).astype(jnp.int32)
             random = jax.random.randint(action_key, greedy.shape, 0, self.num_actions, jnp.int32)
             action = jnp.where(jax.random.uniform(explore_key, greedy.shape) < eps, random, greedy)
             probs = eps / self.num_actions + (1.0 - eps) * jax.nn.one_hot(greedy, self.num_actions)
@@ -196,9 +203,9 @@ class DQNTrainer(BaselineTrainer):
 
         def loss_fn(p, batch):
             obs, action, reward, next_obs, terminated = batch
-            next_q = jnp.max(q.apply(target_params, next_obs), axis=-1)
+            next_q = jnp.max(q.apply(target_params, inputs(next_obs)), axis=-1)
             target = jax.lax.stop_gradient(reward + c.gamma * (1.0 - terminated) * next_q)
-            chosen = jnp.take_along_axis(q.apply(p, obs), action[:, None], axis=-1)[:, 0]
+            chosen = jnp.take_along_axis(q.apply(p, inputs(obs)), action[:, None], axis=-1)[:, 0]
             return jnp.mean(optax.huber_loss(chosen, target, delta=1.0))
 
         optimizer = self.optimizer
@@ -230,11 +237,13 @@ class DQNTrainer(BaselineTrainer):
             "epsilon": eps,
             "finite": all_finite(new_params),
         }
-        state = DQNState(runner, new_params, target_params, opt_state, replay, key, state.update + 1)
+        state = DQNState(runner, new_params, target_params, opt_state, replay, observed_stats(state.obs_stats, traj.obs),
+                         key, state.update + 1)
         return state, metrics
 
     def greedy(self, state: DQNState, obs: jax.Array) -> jax.Array:
-        return jnp.argmax(self.q_network.apply(state.params, obs), axis=-1).astype(jnp.int32)
+        q_values = self.q_network.apply(state.params, obs_input(self.config, state.obs_stats)(obs))
+        return jnp.argmax(q_values, axis=-1).astype(jnp.int32)
 
 
 def make_trainer(config: DQNConfig) -> DQNTrainer:

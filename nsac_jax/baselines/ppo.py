@@ -15,12 +15,16 @@ pi/vf nets 64x64 tanh):
 | env | E | S | minibatch | epochs | gamma | lambda | lr | clip | total_steps |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 | CartPole-v1 | 8 | 32 | 256 | 20 | 0.98 | 0.8 | 1e-3 linear | 0.2 linear | 100k |
-| Acrobot-v1 (zoo: + VecNormalize) | 16 | 256 | 64 | 4 | 0.99 | 0.94 | 3e-4 | 0.2 | 1M |
-| MountainCar-v0 (zoo: + VecNormalize) | 16 | 16 | 64 | 4 | 0.99 | 0.98 | 3e-4 | 0.2 | 1M |
+| Acrobot-v1 (+ normalize_obs) | 16 | 256 | 64 | 4 | 0.99 | 0.94 | 3e-4 | 0.2 | 1M |
+| MountainCar-v0 (+ normalize_obs) | 16 | 16 | 64 | 4 | 0.99 | 0.98 | 3e-4 | 0.2 | 1M |
+| HVAC surrogates (no zoo entry: SB3 defaults + normalize_obs) | 8 | 256 | 64 | 10 | 0.99 | 0.95 | 3e-4 | 0.2 | 1M |
 | others (no zoo entry: SB3 defaults, vectorised) | 8 | 256 | 64 | 10 | 0.99 | 0.95 | 3e-4 | 0.2 | 1M |
 
-Deviations from SB3: no observation/reward normalisation; the linear schedules decay per
-optimizer step rather than per env step (the same line, sampled differently).
+``normalize_obs`` (:class:`~nsac_jax.baselines.common.NeuralConfig`): the networks see
+observations normalised by running statistics, which are updated after each rollout (the whole
+update, acting included, uses the statistics it started with, so the first PPO epoch starts at
+ratio 1). Deviations from SB3: VecNormalize's reward normalisation is not done; the linear
+schedules decay per optimizer step rather than per env step (the same line, sampled differently).
 """
 
 from __future__ import annotations
@@ -36,16 +40,18 @@ from flax import struct
 
 from nsac_jax import advantages as adv_lib
 from nsac_jax.baselines.a2c import mlp_policy
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, linear_schedule,
+                                       make_train_fn, obs_input, observed_stats)
 from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
 from nsac_jax.critic import fit_minibatches
+from nsac_jax.normalize import RunningStats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 SCHEDULES = ("constant", "linear")
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig(BaselineConfig):
+class PPOConfig(NeuralConfig):
     """PPO settings; ``None`` fields take the env's zoo/default value (module docstring).
 
     ``num_envs`` x ``rollout_steps`` env steps per update, ``total_steps`` per seed;
@@ -57,12 +63,14 @@ class PPOConfig(BaselineConfig):
         "CartPole-v1": dict(num_envs=8, rollout_steps=32, minibatch_size=256, num_epochs=20, gamma=0.98,
                             gae_lambda=0.8, lr=1e-3, lr_schedule="linear", clip_range=0.2,
                             clip_schedule="linear", total_steps=100_000),
-        "Acrobot-v1": dict(num_envs=16, rollout_steps=256, gae_lambda=0.94, num_epochs=4, total_steps=1_000_000),
-        "MountainCar-v0": dict(num_envs=16, rollout_steps=16, gae_lambda=0.98, num_epochs=4, total_steps=1_000_000),
+        "Acrobot-v1": dict(num_envs=16, rollout_steps=256, gae_lambda=0.94, num_epochs=4, total_steps=1_000_000,
+                           normalize_obs=True),
+        "MountainCar-v0": dict(num_envs=16, rollout_steps=16, gae_lambda=0.98, num_epochs=4, total_steps=1_000_000,
+                               normalize_obs=True),
     }
     DEFAULTS: ClassVar[dict[str, Any]] = dict(
         num_envs=8, rollout_steps=256, minibatch_size=64, num_epochs=10, gamma=0.99, gae_lambda=0.95, lr=3e-4,
-        lr_schedule="constant", clip_range=0.2, clip_schedule="constant", total_steps=1_000_000,
+        lr_schedule="constant", clip_range=0.2, clip_schedule="constant", total_steps=1_000_000, normalize_obs=False,
     )
 
     env: str = "CartPole-v1"
@@ -110,6 +118,7 @@ class PPOState:
     runner: EnvRunner
     params: Any  # (actor params, critic params)
     opt_state: Any
+    obs_stats: RunningStats
     key: jax.Array
     update: jax.Array
 
@@ -128,7 +137,8 @@ class PPOTrainer(BaselineTrainer):
         env_key, actor_key, critic_key, key = jax.random.split(key, 4)
         runner = reset_runner(env_key, self.env, self.env_params, self.config.num_envs)
         params = (self.actor.init(actor_key, runner.obs), self.critic.init(critic_key, runner.obs))
-        return PPOState(runner, params, self.optimizer.init(params), key, jnp.zeros((), jnp.int32))
+        return PPOState(runner, params, self.optimizer.init(params), initial_stats(runner.obs), key,
+                        jnp.zeros((), jnp.int32))
 
     def loss(self, clip):
         c, actor, critic = self.config, self.actor, self.critic
@@ -151,15 +161,17 @@ class PPOTrainer(BaselineTrainer):
         c = self.config
         key, rollout_key, fit_key = jax.random.split(state.key, 3)
         actor_params, critic_params = state.params
+        inputs = obs_input(c, state.obs_stats)
         runner, traj = collect(rollout_key, self.env, self.env_params, state.runner,
-                               mlp_policy(self.actor, actor_params), c.rollout_steps)
-        values = self.critic.apply(critic_params, traj.obs)
-        next_values = self.critic.apply(critic_params, traj.next_obs)
+                               mlp_policy(self.actor, actor_params, inputs), c.rollout_steps)
+        obs = inputs(traj.obs)
+        values = self.critic.apply(critic_params, obs)
+        next_values = self.critic.apply(critic_params, inputs(traj.next_obs))
         adv, targets = adv_lib.advantages("gae", values, next_values, traj.reward, traj.terminated, traj.done,
                                           c.gamma, c.gae_lambda)
         n = c.steps_per_update
         old_logp = jnp.take_along_axis(traj.log_probs, traj.action[..., None], axis=-1)[..., 0]
-        data = (traj.obs.reshape(n, self.obs_dim), traj.action.reshape(n), old_logp.reshape(n),
+        data = (obs.reshape(n, self.obs_dim), traj.action.reshape(n), old_logp.reshape(n),
                 adv.reshape(n), targets.reshape(n))
         clip = c.clip_range
         if c.clip_schedule == "linear":
@@ -174,10 +186,12 @@ class PPOTrainer(BaselineTrainer):
             "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
             "finite": all_finite(params),
         }
-        return PPOState(runner, params, opt_state, key, state.update + 1), metrics
+        state = PPOState(runner, params, opt_state, observed_stats(state.obs_stats, traj.obs), key, state.update + 1)
+        return state, metrics
 
     def greedy(self, state: PPOState, obs: jax.Array) -> jax.Array:
-        return jnp.argmax(self.actor.apply(state.params[0], obs), axis=-1).astype(jnp.int32)
+        logits = self.actor.apply(state.params[0], obs_input(self.config, state.obs_stats)(obs))
+        return jnp.argmax(logits, axis=-1).astype(jnp.int32)
 
 
 def make_trainer(config: PPOConfig) -> PPOTrainer:
