@@ -8,7 +8,9 @@ them, see nsac_jax/baselines/) and ``nsac`` (its per-env preset), each trained b
 return of ``--episodes`` episodes per seed (HVAC: 5 one-year episodes), and on Blackjack-v1 the
 exact expected return of the greedy policy (dynamic programming over the infinite deck).
 Budgets (env steps per seed): CartPole-v1 500k, Acrobot-v1 and MountainCar-v0 1M, Blackjack-v1
-1M, Postman-v0 2M, HVAC surrogates 20 simulated years (700,800).
+1M, Postman-v0 2M, HVAC surrogates 20 simulated years (700,800); except DQN on the three
+classic-control tasks, which trains for the RL-Zoo budget its tuned schedule assumes (CartPole 50k,
+Acrobot 100k, MountainCar 120k; marked † in the table).
 
 Writes ``benchmarks/results/table1.json`` and ``table1.md`` (``table1_quick.*`` with
 ``--quick``): mean ± std over seeds per cell, the best of each row in bold, the optimal value
@@ -31,6 +33,7 @@ import jax
 
 from bench_common import RESULTS, Store, fmt, make_config, register_short_hvac, run_cell
 from envs import blackjack, postman
+from nsac_jax.baselines.dqn import DQNConfig
 from nsac_jax.files import write_text_atomic
 
 ALGOS = ("qtable", "dqn", "a2c", "ppo", "nsac")
@@ -39,6 +42,10 @@ BUDGETS = {
     "CartPole-v1": 500_000, "Acrobot-v1": 1_000_000, "MountainCar-v0": 1_000_000, "Blackjack-v1": 1_000_000,
     "Postman-v0": 2_000_000, "HVAC-1Zone-v0": 20 * 35_040, "HVAC-5Zone-v0": 20 * 35_040,
 }
+# DQN's zoo hyperparameters (exploration_fraction, train_freq, gradient_steps) are tuned to the
+# zoo's own budgets; at one gradient step per env step, Acrobot's 1M steps would take ~4 h per
+# 10-seed cell on this 2-core machine. So DQN trains for the zoo budget where the zoo has one.
+DQN_ZOO_BUDGET = {env: values["total_steps"] for env, values in DQNConfig.ZOO.items()}
 QUICK_ENVS = ("CartPole-v1", "Blackjack-v1", "HVAC-1Zone-v0")
 QUICK_STEPS, QUICK_HVAC_STEPS, QUICK_HVAC_DAYS = 16_384, 8_192, 7
 
@@ -83,26 +90,33 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict) -> str:
     lines = [f"# {title}", "",
              "Greedy return, mean ± std over seeds (Blackjack: exact expected return of the greedy policy). "
              "Best of each row in bold (higher is better). Written by benchmarks/table1.py.", ""]
-    lines += ["| env | steps/seed | seeds | " + " | ".join(ALGO_NAMES[a] for a in algos) + " | optimal |",
-              "|---" * (len(algos) + 4) + "|"]
+    lines += ["| env | steps/seed | seeds | " + " | ".join(ALGO_NAMES[a] for a in algos) + " | optimal | NSAC rank |",
+              "|---" * (len(algos) + 5) + "|"]
     for env_id in env_ids:
         run_id = short_ids.get(env_id, env_id)
         recs = [cells.get(f"{run_id}|{a}") for a in algos]
         means = [r["return_mean"] for r in recs if r]
         best = max(means) if means else None
         row = []
-        for r in recs:
+        for a, r in zip(algos, recs):
             if not r:
                 row.append("—")
                 continue
             text = fmt(r["return_mean"], r["return_std"], 3 if env_id == "Blackjack-v1" else 2)
-            row.append(f"**{text}**" if r["return_mean"] == best else text)
+            text = f"**{text}**" if r["return_mean"] == best else text
+            steps_differ = any(o and o["env_steps_per_seed"] != r["env_steps_per_seed"] for o in recs)
+            row.append(text + (f" † ({r['env_steps_per_seed'] // 1000}k)" if a == "dqn" and steps_differ else ""))
+        nsac = cells.get(f"{run_id}|nsac")
+        rank = (1 + sum(m > nsac["return_mean"] for m in means)) if nsac and "nsac" in algos else None
         any_rec = next((r for r in recs if r), None)
         label = env_id + (f" ({QUICK_HVAC_DAYS}-day episodes)" if run_id != env_id else "")
         steps = f"{any_rec['env_steps_per_seed']:,}" if any_rec else "—"
         seeds = str(any_rec["seeds"]) if any_rec else "—"
         opt = optimal.get(env_id)
-        lines.append(f"| {label} | {steps} | {seeds} | " + " | ".join(row) + f" | {fmt(opt, None, 4) if opt is not None else '—'} |")
+        lines.append(f"| {label} | {steps} | {seeds} | " + " | ".join(row) + f" | {fmt(opt, None, 4) if opt is not None else '—'} |"
+                     + f" {rank if rank else '—'} |")
+    lines += ["", "† DQN trained for the RL-Zoo budget its tuned schedule assumes (in brackets), not the row's.",
+              "NSAC rank: its place among the learners of the row (1 = best)."]
     lines += ["", "## Wall time per cell (s: compile + train + evaluation, all seeds together)", "",
               "| env | " + " | ".join(ALGO_NAMES[a] for a in algos) + " |", "|---" * (len(algos) + 1) + "|"]
     for env_id in env_ids:
@@ -141,9 +155,10 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     for env_id in env_ids:
         run_id = short_ids.get(env_id, env_id)
-        budget = (QUICK_HVAC_STEPS if env_id.startswith("HVAC") else QUICK_STEPS) if args.quick else BUDGETS[env_id]
+        env_budget = (QUICK_HVAC_STEPS if env_id.startswith("HVAC") else QUICK_STEPS) if args.quick else BUDGETS[env_id]
         cell_episodes = episodes if not env_id.startswith("HVAC") or args.quick else 5
         for algo in args.algos:
+            budget = min(env_budget, DQN_ZOO_BUDGET.get(env_id, env_budget)) if algo == "dqn" else env_budget
             key = f"{run_id}|{algo}"
             config = make_config(algo, run_id, budget)
             settings = {"seeds": seeds, "total_steps": budget, "episodes": cell_episodes, "config": config.to_dict()}
