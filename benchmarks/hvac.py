@@ -10,8 +10,11 @@ Reports
 * the yearly return of every constant action and of a rule-based controller in both surrogates
   and in real Sinergym (constant actions from the recording; the controller with ``--real``),
   and whether the surrogates rank the constant actions as EnergyPlus does;
-* trained NSAC and PPO policies: :func:`trained_policy_returns`, to be filled in with the
-  training loop (reported as not run until then).
+* trained NSAC and PPO policies (``--train-years`` simulated years per seed, 2 seeds): their
+  greedy yearly return in the surrogate they were trained on; the NSAC policies are written to
+  ``benchmarks/results/hvac_policies/<env>_seed<i>.json``, and with ``--real`` the ones trained
+  on ``HVAC-1Zone-v0`` also run for a full year in real Sinergym (``Eplus-5zone-hot-discrete-v1``
+  has the same observation and action names), next to the best constant action there.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 import envs
 from envs import hvac, hvac_calibrate
+from nsac_jax.files import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ID = "Eplus-5zone-hot-discrete-v1"
@@ -113,7 +117,8 @@ def real_rule_based_return() -> tuple[float, float]:
 
 def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float = 20.0) -> dict:
     """Greedy yearly return (one full year per seed, mean over ``seeds``) of ``algo`` ("nsac" or
-    "ppo") trained on ``env_id`` for ``years`` simulated years per seed, with its wall time."""
+    "ppo") trained on ``env_id`` for ``years`` simulated years per seed, with its wall time; NSAC
+    also gives its ``policies`` (``nsac-policy/1`` dicts, one per seed)."""
     from nsac_jax.algos import ALGOS
     from nsac_jax.presets import preset
     from nsac_jax.train_cli import evaluate_states, run_training
@@ -124,8 +129,21 @@ def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float 
     start = time.perf_counter()
     outcome = run_training(config, seeds, 0, log=lambda m: print(f"[{algo} {env_id}] {m}", flush=True), algo=algo)
     returns = evaluate_states(outcome.trainer, outcome.state, 0, 1)[:, 0]
-    return {"return_mean": float(returns.mean()), "return_per_seed": [float(r) for r in returns],
-            "years_per_seed": years, "seeds": seeds, "wall_seconds": time.perf_counter() - start}
+    result = {"return_mean": float(returns.mean()), "return_per_seed": [float(r) for r in returns],
+              "years_per_seed": years, "seeds": seeds, "wall_seconds": time.perf_counter() - start}
+    if algo == "nsac":
+        spec = envs.spec(env_id)
+        result["policies"] = [outcome.trainer.policy_json(jax.tree.map(lambda x: x[i], outcome.state), spec)
+                              for i in range(seeds)]
+    return result
+
+
+def real_policy_returns(policy_files: list[Path]) -> list[float]:
+    """Yearly return in real Sinergym of each surrogate-trained policy file (one year each)."""
+    from nsac_jax.policy import RulePolicy
+    from nsac_jax.train_cli import evaluate_policy_file
+
+    return [evaluate_policy_file(RulePolicy.load(f), f"sinergym:{REAL_ID}", 1, 0)["return_mean"] for f in policy_files]
 
 
 def same_ranking(a: list[float], b: list[float]) -> bool:
@@ -152,6 +170,8 @@ def main() -> None:
         "real": {"constant": real_constant, "uniform_random": float(
             recording["random_rewards"].sum())},
     }
+    policy_dir = args.out.parent / "hvac_policies"
+    policy_files: dict[str, list[Path]] = {}
     for env_id in ("HVAC-1Zone-v0", "HVAC-5Zone-v0"):
         speed = surrogate_steps_per_second(env_id)
         returns = yearly_returns(env_id, jax.random.key(0))
@@ -164,11 +184,23 @@ def main() -> None:
             **({algo: trained_policy_returns(env_id, algo, years=args.train_years) for algo in ("nsac", "ppo")}
                if args.train_years > 0 else {}),
         }
+        if "nsac" in result[env_id]:
+            for i, policy in enumerate(result[env_id]["nsac"].pop("policies")):
+                path = policy_dir / f"{env_id}_seed{i}.json"
+                write_json_atomic(path, policy)
+                policy_files.setdefault(env_id, []).append(path)
         print(env_id, json.dumps(result[env_id]), flush=True)
     result["HVAC-1Zone-v0"]["replay_constant"] = calibration["returns_replay"]
     if args.real:
         total, speed = real_rule_based_return()
         result["real"].update(rule_based=total, bridge_steps_per_second=speed)
+        if "HVAC-1Zone-v0" in policy_files:
+            real = real_policy_returns(policy_files["HVAC-1Zone-v0"])
+            result["real"]["nsac_trained_on_HVAC-1Zone-v0"] = {
+                "return_per_seed": real, "return_mean": float(np.mean(real)),
+                "best_constant": float(max(real_constant)),
+                "beats_best_constant": bool(np.mean(real) > max(real_constant)),
+            }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print(json.dumps({k: v for k, v in result.items() if not k.startswith("HVAC")}, indent=1))

@@ -235,7 +235,8 @@ def cmd_eval(args) -> None:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{args.env}: mean return {result['return_mean']:.3f} +- {result['return_std']:.3f} over {result['episodes']} episodes")
+        transfer = f" (policy trained on {result['policy_env']})" if "policy_env" in result else ""
+        print(f"{args.env}{transfer}: mean return {result['return_mean']:.3f} +- {result['return_std']:.3f} over {result['episodes']} episodes")
 
 
 def cmd_sinergym(args) -> None:

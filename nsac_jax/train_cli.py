@@ -233,13 +233,16 @@ def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=Non
 
 def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     """Greedy evaluation of a loaded policy (a ``RulePolicy``, jitted, or any object with numpy
-    ``act(obs [M, d])``, such as a Q-table, stepped from the host) on ``env_id``; refuses a
-    policy made for another env."""
+    ``act(obs [M, d])``, such as a Q-table, stepped from the host) on ``env_id``. A policy made
+    for another env is refused unless that env has the same observation and action names (a
+    transfer, e.g. a policy trained on ``HVAC-1Zone-v0`` run in real Sinergym's
+    ``sinergym:Eplus-5zone-hot-discrete-v1``); the result then names ``policy_env``."""
     if env_id not in envs.list_envs():
         raise UsageError(f"--env: unknown environment {env_id!r}; valid ids: {', '.join(envs.list_envs())}")
     spec = envs.spec(env_id)
-    if policy.env != env_id or tuple(policy.feature_names) != spec.feature_names:
-        raise UsageError(f"--policy: the policy is for {policy.env!r}, not for --env {env_id!r}")
+    if tuple(policy.feature_names) != spec.feature_names or tuple(policy.action_names) != spec.action_names:
+        raise UsageError(f"--policy: the policy is for {policy.env!r}, not for --env {env_id!r} "
+                         "(different observation or action names)")
     env, params = envs.make(env_id)
     if isinstance(policy, RulePolicy):
         ens = policy.ensemble
@@ -249,7 +252,8 @@ def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     else:
         returns = evaluate_host_policy(jax.random.key(seed), env, params, policy.act, episodes, episode_limit(params))
     returns = np.asarray(returns, np.float64)
-    return {"env": env_id, "episodes": episodes, "return_mean": float(returns.mean()), "return_std": float(returns.std())}
+    result = {"env": env_id, "episodes": episodes, "return_mean": float(returns.mean()), "return_std": float(returns.std())}
+    return result if policy.env == env_id else {**result, "policy_env": policy.env}
 
 
 def write_curves(out: Path, metrics: dict) -> None:

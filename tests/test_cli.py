@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from nsac_jax.cli import main
@@ -81,3 +82,26 @@ def test_help_lists_flags_with_defaults():
                  "--warm-start-steps", "--config", "--eval-episodes", "--checkpoint-every", "--resume", "--devices", "--seed", "--out"):
         assert flag in result.stdout, flag
     assert "default" in result.stdout
+
+
+def test_eval_runs_a_policy_on_an_env_with_the_same_interface_and_refuses_others():
+    import envs
+    from envs import hvac
+    from nsac_jax.errors import UsageError
+    from nsac_jax.policy import RulePolicy
+    from nsac_jax.rules import empty_ensemble
+    from nsac_jax.train_cli import evaluate_policy_file
+
+    # a policy trained on the 1-zone surrogate, run on another env with its observation and action
+    # names (as real Sinergym's Eplus-5zone-hot-discrete-v1 has): a transfer, reported as such
+    policy = RulePolicy.from_ensemble(empty_ensemble(10, 2, 2), envs.spec("HVAC-1Zone-v0"))
+    envs.register("HVAC-1Zone-1day-test", lambda: (hvac.HVACEnv(1), hvac.HVACEnv(1).default_params.replace(
+        max_steps_in_episode=hvac.STEPS_PER_DAY)), hvac.feature_names(1), hvac.ACTION_NAMES)
+    result = evaluate_policy_file(policy, "HVAC-1Zone-1day-test", 1, 0)
+    assert result["policy_env"] == "HVAC-1Zone-v0" and result["env"] == "HVAC-1Zone-1day-test"
+    assert np.isfinite(result["return_mean"]) and result["return_mean"] < 0
+    assert "policy_env" not in evaluate_policy_file(
+        RulePolicy.from_ensemble(empty_ensemble(2, 2, 2), envs.spec("CartPole-v1")), "CartPole-v1", 2, 0)
+    cartpole = RulePolicy.from_ensemble(empty_ensemble(2, 2, 2), envs.spec("CartPole-v1"))
+    with pytest.raises(UsageError, match="different observation or action names"):
+        evaluate_policy_file(cartpole, "Acrobot-v1", 1, 0)
