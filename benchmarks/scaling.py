@@ -1,7 +1,8 @@
-"""Seed scaling over (forced) host devices: wall time of 8, 32 and 128 CartPole seeds sharded over
-1, 2 and 4 devices (``nsac_jax.sharding``), env steps/s overall and per CPU core.
+"""Seed scaling over (forced) host devices: wall time of 1, 8, 32 and 128 CartPole seeds sharded
+over 1, 2 and 4 devices (``nsac_jax.sharding``; 1 seed splits its 8 envs over the devices), env
+steps/s overall and per CPU core.
 
-    python benchmarks/scaling.py [--seeds 8 32 128] [--devices 1 2 4] [--out benchmarks/results/scaling.json]
+    python benchmarks/scaling.py [--seeds 1 8 32 128] [--devices 1 2 4] [--out benchmarks/results/scaling.json]
 
 Each device count runs in its own subprocess with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=D`` (forced host devices share the machine's
@@ -32,7 +33,7 @@ from nsac_jax.train_cli import seed_keys
 config = NSACConfig(env="CartPole-v1", **json.loads(sys.argv[1]))
 tr = make_trainer(config)
 for n in json.loads(sys.argv[2]):
-    plan = sharding.plan_seeds(n, len(jax.local_devices()))
+    plan = sharding.plan_seeds(n, len(jax.local_devices()), num_envs=config.num_envs)
     t0 = time.perf_counter()
     keys = plan.put(seed_keys(0, n))
     init = plan.compile(tr.init, keys)
@@ -43,7 +44,7 @@ for n in json.loads(sys.argv[2]):
     state, metrics = run(state)
     jax.block_until_ready(metrics)
     train_s = time.perf_counter() - t1
-    print(json.dumps({"seeds": n, "devices": plan.num_devices, "per_device": plan.per_device,
+    print(json.dumps({"seeds": n, "devices": plan.num_devices, "env_devices": plan.env_devices, "per_device": plan.per_device,
                       "compile_seconds": compile_s, "train_seconds": train_s,
                       "env_steps": n * config.num_updates * config.steps_per_update}), flush=True)
 """
@@ -51,7 +52,7 @@ for n in json.loads(sys.argv[2]):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[8, 32, 128])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/scaling.json"))
     args = p.parse_args(argv)
