@@ -2,7 +2,7 @@
 over 1, 2 and 4 devices (``nsac_jax.sharding``; 1 seed splits its 8 envs over the devices), env
 steps/s overall and per CPU core.
 
-    python benchmarks/scaling.py [--seeds 1 8 32 128] [--devices 1 2 4] [--out benchmarks/results/scaling.json]
+    python benchmarks/scaling.py [--seeds 1 8 32 128] [--devices 1 2 4] [--updates 6] [--out benchmarks/results/scaling.json]
 
 Each device count runs in its own subprocess with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=D`` (forced host devices share the machine's
@@ -54,13 +54,15 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--updates", type=int, default=6, help="updates of 8 envs x 32 steps per seed (default 6)")
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/scaling.json"))
     args = p.parse_args(argv)
     cores = os.cpu_count() or 1
     rows, t_all = [], time.perf_counter()
+    config = {**CONFIG, "total_steps": CONFIG["num_envs"] * CONFIG["rollout_steps"] * args.updates}
     for d in args.devices:
         env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={d}", "JAX_PLATFORMS": "cpu"}
-        proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps(CONFIG), json.dumps(args.seeds)], cwd=ROOT,
+        proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps(config), json.dumps(args.seeds)], cwd=ROOT,
                               env=env, capture_output=True, text=True, timeout=900)
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
                   f"  {r['env_steps_per_second']:9.0f} env steps/s  ({r['env_steps_per_second_per_core']:8.0f} per core)", flush=True)
     import jax
 
-    result = {"env": "CartPole-v1", "config": CONFIG, "cpu_cores": cores, "jax_version": jax.__version__,
+    result = {"env": "CartPole-v1", "config": config, "cpu_cores": cores, "jax_version": jax.__version__,
               "platform": "cpu (forced host devices)", "benchmark_seconds": time.perf_counter() - t_all, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
