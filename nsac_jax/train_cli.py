@@ -237,8 +237,9 @@ def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     for another env is refused unless that env has the same observation and action names (a
     transfer, e.g. a policy trained on ``HVAC-1Zone-v0`` run in real Sinergym's
     ``sinergym:Eplus-5zone-hot-discrete-v1``); the result then names ``policy_env``."""
-    if env_id not in envs.list_envs():
-        raise UsageError(f"--env: unknown environment {env_id!r}; valid ids: {', '.join(envs.list_envs())}")
+    if env_id not in envs.list_envs() and not env_id.startswith("sinergym:"):
+        raise UsageError(f"--env: unknown environment {env_id!r}; valid ids: {', '.join(envs.list_envs())} "
+                         "(or sinergym:<Sinergym env id>)")
     spec = envs.spec(env_id)
     if tuple(policy.feature_names) != spec.feature_names or tuple(policy.action_names) != spec.action_names:
         raise UsageError(f"--policy: the policy is for {policy.env!r}, not for --env {env_id!r} "
