@@ -5,7 +5,6 @@ and bad grids are refused with the field named."""
 import csv
 import dataclasses
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -83,7 +82,17 @@ def test_traced_hyperparameters_compute_what_the_static_config_computes():
     np.testing.assert_allclose(np.asarray(a[1]["return_mean"]), np.asarray(b[1]["return_mean"]), equal_nan=True)
 
 
-def test_sweep_script_writes_one_row_per_grid_point(tmp_path):
+def _sweep_script():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import sweep as script  # benchmarks/sweep.py
+    finally:
+        sys.path.pop(0)
+    return script
+
+
+def test_sweep_script_writes_one_row_per_grid_point(tmp_path, capsys):
+    script = _sweep_script()
     grid = tmp_path / "grid.toml"
     grid.write_text(
         'env = "CartPole-v1"\nseeds = 2\nseed = 0\neval_episodes = 2\n'
@@ -91,9 +100,7 @@ def test_sweep_script_writes_one_row_per_grid_point(tmp_path):
         "[grid]\ncritic_lr = [1e-3, 2.5e-3]\ngamma = [0.9, 0.99]\n"
     )
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "benchmarks/sweep.py", "--grid", str(grid), "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert script.main(["--grid", str(grid), "--out", str(out)]) == 0
     with open(out / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(float(r["critic_lr"]), float(r["gamma"])) for r in rows] == [
@@ -102,9 +109,9 @@ def test_sweep_script_writes_one_row_per_grid_point(tmp_path):
     assert summary["runs"] == 8 and len(summary["rows"]) == 4
     with open(out / "sweep_curves.csv") as f:
         assert sum(1 for _ in f) == 1 + 8 * 2       # header + runs x updates
+    assert "point   3" in capsys.readouterr().out
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[grid]\nnum_envs = [4, 8]\n")
-    proc = subprocess.run([sys.executable, "benchmarks/sweep.py", "--grid", str(bad), "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "num_envs" in proc.stderr
+    assert script.main(["--grid", str(bad), "--out", str(out)]) == 2
+    assert "num_envs" in capsys.readouterr().err
