@@ -1,6 +1,6 @@
 """The NSAC paper's Table 1 from this package: every learner on every environment, N seeds each.
 
-    python benchmarks/table1.py [--quick] [--seeds 10] [--envs ...] [--algos ...] [--episodes 100]
+    python benchmarks/table1.py [--quick] [--seeds 10] [--envs ...] [--algos ...] [--episodes 100] [--out DIR]
 
 Learners: ``qtable``, ``dqn``, ``a2c``, ``ppo`` (RL-Zoo defaults per env where the zoo has
 them, see nsac_jax/baselines/) and ``nsac`` (its per-env preset), each trained by the same
@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import jax
 
@@ -141,6 +142,7 @@ def main(argv=None) -> int:
     parser.add_argument("--envs", nargs="+", default=None, help=f"subset of {', '.join(BUDGETS)}")
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS, help="learners (default: all)")
     parser.add_argument("--episodes", type=int, default=None, help="greedy evaluation episodes per seed (default 100; --quick 10)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"folder of the JSON and markdown files (default {RESULTS})")
     args = parser.parse_args(argv)
     env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)
     unknown = [e for e in env_ids if e not in BUDGETS]
@@ -150,7 +152,7 @@ def main(argv=None) -> int:
     seeds = args.seeds or (2 if args.quick else 10)
     episodes = args.episodes or (10 if args.quick else 100)
     short_ids = register_short_hvac(QUICK_HVAC_DAYS) if args.quick else {}
-    store = Store(RESULTS / ("table1_quick.json" if args.quick else "table1.json"))
+    store = Store(args.out / ("table1_quick.json" if args.quick else "table1.json"))
     optimal_values(store, [e for e in env_ids if not args.quick or e == "Blackjack-v1"])
     started = time.perf_counter()
     for env_id in env_ids:
@@ -171,7 +173,7 @@ def main(argv=None) -> int:
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
     store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])
     text = markdown(store, env_ids, args.algos, args.quick, short_ids)
-    write_text_atomic(RESULTS / ("table1_quick.md" if args.quick else "table1.md"), text)
+    write_text_atomic(args.out / ("table1_quick.md" if args.quick else "table1.md"), text)
     print(text)
     print(f"this invocation: {(time.perf_counter() - started) / 60:.1f} min", flush=True)
     return 0
