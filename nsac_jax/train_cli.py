@@ -218,7 +218,8 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
 
 def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=None) -> np.ndarray:
     """Greedy returns [seeds, episodes] of the trained policies in vmapped train states (host
-    arrays), sharded over the devices of ``plan`` (a ``sharding.SeedPlan``) when given."""
+    arrays), sharded over the devices of ``plan`` (a ``sharding.SeedPlan``) when given; seeds of
+    a ``sinergym:`` env (host callbacks, no vmap) are evaluated one after another."""
     limit = episode_limit(trainer.env_params)
 
     def one(key, state):
@@ -226,6 +227,8 @@ def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=Non
 
     num_seeds = jax.tree.leaves(states)[0].shape[0]
     keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(base_seed, num_seeds))
+    if plan is None and trainer.config.env.startswith("sinergym:"):
+        plan = sharding.SequentialPlan(num_seeds)   # host-callback envs: no vmap over seeds
     if plan is not None:
         return np.asarray(plan.map(one, keys, states))
     return np.asarray(jax.jit(jax.vmap(one))(keys, states))

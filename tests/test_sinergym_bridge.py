@@ -103,3 +103,27 @@ def test_setup_rejects_old_python(tmp_path):
         sinergym_setup.setup_worker_env(old, venv=tmp_path / "v")
     with pytest.raises(sinergym_setup.SinergymSetupError, match="does not run"):
         sinergym_setup.setup_worker_env(str(tmp_path / "nope"), venv=tmp_path / "v")
+
+
+def test_training_on_a_bridge_env_runs_seeds_one_after_another(tmp_path):
+    """``nsac train`` on a ``sinergym:`` env (here the stand-in worker, registered under a
+    ``sinergym:`` id): a SequentialPlan, seeds one after another, a policy per seed."""
+    from envs.registry import register
+    from nsac_jax import sharding
+    from nsac_jax.config import NSACConfig
+    from nsac_jax.train_cli import evaluate_states, run_training
+
+    env, params = _stand_in("--episode-steps", "12")
+    try:
+        register("sinergym:Stand-In-v0", lambda: (env, params), env.feature_names, env.action_names)
+        config = NSACConfig(env="sinergym:Stand-In-v0", num_envs=2, rollout_steps=8, total_steps=2 * 8 * 3,
+                            num_rules=2, max_conditions=2)
+        outcome = run_training(config, 2, 0, log=lambda m: None)
+        assert isinstance(outcome.plan, sharding.SequentialPlan)
+        assert outcome.metrics["return_mean"].shape == (2, 3)
+        assert np.all(np.isfinite(outcome.metrics["return_mean"][:, -1]))   # 24 steps: 2 episodes per env
+        assert outcome.state.ensemble.weights.shape == (2, 10, 2)
+        returns = evaluate_states(outcome.trainer, outcome.state, 0, 1)   # seeds in turn too
+        assert returns.shape == (2, 1) and np.all(returns < 0)               # stand-in reward: -action
+    finally:
+        env.close()
