@@ -337,10 +337,15 @@ class HVACEnv(environment.Environment[EnvState, EnvParams]):
     def observe_at(self, state: EnvState, params: EnvParams) -> jax.Array:
         """Observation (D,) float32 of ``state``; see :func:`feature_names` for the order."""
         hours = self.hours(state.time, params)
-        _, month, day, hour = hw.calendar(hours)
         weather = hw.weather_at(hours, state.temp_noise, state.cloud_noise, params.weather)
+        occ = hw.occupancy_fraction(hours, params.weather, params.building.occupancy)
+        return self._observe(state, params, hours, weather, occ)
+
+    def _observe(self, state: EnvState, params: EnvParams, hours: jax.Array, weather: hw.Weather,
+                 occ: jax.Array) -> jax.Array:
+        """:meth:`observe_at` given the weather and occupancy at ``hours`` (the state's time)."""
+        _, month, day, hour = hw.calendar(hours)
         b = params.building
-        occ = hw.occupancy_fraction(hours, params.weather, b.occupancy)
         people = b.people_peak * occ
         zone_temps = state.temps[: self.num_zones]
         obs = jnp.concatenate([
@@ -396,7 +401,7 @@ class HVACEnv(environment.Environment[EnvState, EnvParams]):
                          power=power, q_hvac=q)
         info = {"energy_term": energy_term, "comfort_term": comfort_term,
                 "total_power_demand": power, "total_temperature_violation": violation}
-        obs = self.observe_at(state, params)
+        obs = self._observe(state, params, hours, weather, occ)
         return obs, state, reward.astype(jnp.float32), jnp.bool_(False), info
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
