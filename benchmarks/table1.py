@@ -105,8 +105,7 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict) -> str:
                 continue
             text = fmt(r["return_mean"], r["return_std"], 3 if env_id == "Blackjack-v1" else 2)
             text = f"**{text}**" if r["return_mean"] == best else text
-            steps_differ = any(o and o["env_steps_per_seed"] != r["env_steps_per_seed"] for o in recs)
-            row.append(text + (f" † ({r['env_steps_per_seed'] // 1000}k)" if a == "dqn" and steps_differ else ""))
+            row.append(text + (f" † ({r['env_steps_per_seed'] // 1000}k)" if a == "dqn" and env_id in DQN_ZOO_BUDGET else ""))
         nsac = cells.get(f"{run_id}|nsac")
         rank = (1 + sum(m > nsac["return_mean"] for m in means)) if nsac and "nsac" in algos else None
         any_rec = next((r for r in recs if r), None)
@@ -143,6 +142,7 @@ def main(argv=None) -> int:
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS, help="learners (default: all)")
     parser.add_argument("--episodes", type=int, default=None, help="greedy evaluation episodes per seed (default 100; --quick 10)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"folder of the JSON and markdown files (default {RESULTS})")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the markdown from the JSON, train nothing")
     args = parser.parse_args(argv)
     env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)
     unknown = [e for e in env_ids if e not in BUDGETS]
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
     store = Store(args.out / ("table1_quick.json" if args.quick else "table1.json"))
     optimal_values(store, [e for e in env_ids if not args.quick or e == "Blackjack-v1"])
     started = time.perf_counter()
-    for env_id in env_ids:
+    for env_id in [] if args.report_only else env_ids:
         run_id = short_ids.get(env_id, env_id)
         env_budget = (QUICK_HVAC_STEPS if env_id.startswith("HVAC") else QUICK_STEPS) if args.quick else BUDGETS[env_id]
         cell_episodes = episodes if not env_id.startswith("HVAC") or args.quick else 5
@@ -172,7 +172,12 @@ def main(argv=None) -> int:
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
     store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])
-    text = markdown(store, env_ids, args.algos, args.quick, short_ids)
+    # the report covers every cell in the file, not only this invocation's
+    all_envs = QUICK_ENVS if args.quick else tuple(BUDGETS)
+    done = {key.split("|")[0] for key in store.data["cells"]}
+    report_envs = [e for e in all_envs if short_ids.get(e, e) in done]
+    report_algos = [a for a in ALGOS if any(key.endswith(f"|{a}") for key in store.data["cells"])]
+    text = markdown(store, report_envs, report_algos, args.quick, short_ids)
     write_text_atomic(args.out / ("table1_quick.md" if args.quick else "table1.md"), text)
     print(text)
     print(f"this invocation: {(time.perf_counter() - started) / 60:.1f} min", flush=True)
