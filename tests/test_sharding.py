@@ -50,7 +50,6 @@ SHARDED_SCRIPT = textwrap.dedent("""
     p4, four = sharded(4, 2)     # 4 seeds on 2 devices: 2 per device
     p1, one_env4 = sharded(1, 4)   # 1 seed: its 4 envs split over 4 devices
     p2, two_env2 = sharded(2, 4)   # 2 seeds x 2 devices each
-    p3, three = sharded(3, 4)      # 3 seeds: 3 devices, envs not split (4 // 3 = 1)
     keys = seed_keys(0, 2)       # unsharded, one device, 2 seeds
     state = jax.jit(jax.vmap(tr.init))(keys)
     one = [plain(x) for x in jax.tree.leaves(jax.jit(jax.vmap(lambda s: tr.run(s, 4)))(state))]
@@ -62,10 +61,11 @@ SHARDED_SCRIPT = textwrap.dedent("""
                       "identical_leaves_vs_one_device": sum(np.array_equal(a[:2], b, equal_nan=True) for a, b in zip(five, one)),
                       "leaves": len(one),
                       "max_abs_diff_vs_one_device": maxdiff(five, one),
-                      "meshes": [dict(p.mesh.shape) for p in (p1, p2, p3)],
-                      "all_reduce": [reduces[n] for n in (1, 2, 3)],
+                      "meshes": [dict(p.mesh.shape) for p in (p1, p2, p5)],
+                      "plan_only": [dict(sharding.plan_seeds(n, 4, num_envs=e).mesh.shape) for n, e in ((3, 4), (1, 6), (1, 5))],
+                      "all_reduce": [reduces[n] for n in (1, 2, 5)],
                       "env_split_vs_one_device": [maxdiff(x, one, 1) for x in (one_env4, two_env2)],
-                      "env_split_identical_leaves": [sum(np.array_equal(a[:1], b[:1], equal_nan=True) for a, b in zip(x, three))
+                      "env_split_identical_leaves": [sum(np.array_equal(a[:1], b[:1], equal_nan=True) for a, b in zip(x, one))
                                                      for x in (one_env4, two_env2)]}))
 """)
 
@@ -85,9 +85,12 @@ def test_sharded_runs_match_per_seed_and_pad_nondivisible_counts():
     assert r["identical_leaves_vs_one_device"] >= r["leaves"] // 2
     assert r["max_abs_diff_vs_one_device"] < 5.0     # includes discrete threshold picks
     # fewer seeds than devices: each seed's envs are split over a group of devices, and the
-    # update's sums over samples become all-reduces; without a split (3 seeds) there are none
-    assert r["meshes"] == [{"seeds": 1, "envs": 4}, {"seeds": 2, "envs": 2}, {"seeds": 3, "envs": 1}]
+    # update's sums over samples become all-reduces; without a split (5 seeds) there are none
+    assert r["meshes"] == [{"seeds": 1, "envs": 4}, {"seeds": 2, "envs": 2}, {"seeds": 4, "envs": 1}]
     assert r["all_reduce"] == [True, True, False]
+    # 3 seeds: 4 // 3 = 1 device each (3 used); 6 envs on 4 devices: 3 (the largest divisor);
+    # 5 envs: 1 (prime, no even split)
+    assert r["plan_only"] == [{"seeds": 3, "envs": 1}, {"seeds": 1, "envs": 3}, {"seeds": 1, "envs": 1}]
     # the split reorders float sums: the same float32-level drift as any multi-device run
     assert max(r["env_split_vs_one_device"]) < 5.0
     assert min(r["env_split_identical_leaves"]) >= r["leaves"] // 2
