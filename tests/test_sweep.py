@@ -3,7 +3,6 @@ batch trains what a separate ``run_training`` of that config trains, rows come o
 and bad grids are refused with the field named."""
 
 import csv
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -41,25 +40,6 @@ def test_bad_grids_are_refused_naming_the_field(grid, match):
         run_sweep(NSACConfig(**TINY), grid, 1, eval_episodes=0, log=lambda m: None)
 
 
-def test_each_grid_point_trains_what_a_separate_run_of_its_config_trains():
-    grid = {"kl_coef": [0.5, 5.0], "entropy_coef": [0.05]}
-    base = NSACConfig(**TINY)
-    result = run_sweep(base, grid, 2, base_seed=3, eval_episodes=2, log=lambda m: None)
-    rows, curves = result["rows"], result["curves"]
-    assert [(r["kl_coef"], r["entropy_coef"]) for r in rows] == [(0.5, 0.05), (5.0, 0.05)]
-    assert curves.shape == (4, base.num_updates)
-    assert all(len(r["final_return_per_seed"]) == 2 for r in rows)
-    # the two points' seeds train differently from update 2 on...
-    assert not np.array_equal(curves[0:2, :2], curves[2:4, :2])
-    # ...and the second point's rows are what a separate run of its config gives. A batch of 4
-    # runs instead of 2 reassociates float32 sums, which can flip a threshold choice from update
-    # 3 on (test_traced_... checks equal batches in full); the first two updates' returns pin
-    # the seed streams and which rows got which hyperparameters
-    alone = run_training(dataclasses.replace(base, **grid_points(grid)[1]), 2, 3, log=lambda m: None)
-    expected = np.asarray(alone.metrics["return_mean"])           # [2 seeds, updates]
-    np.testing.assert_allclose(curves[2:4, :2], expected[:, :2], rtol=1e-5, equal_nan=True)
-
-
 def test_traced_hyperparameters_compute_what_the_static_config_computes():
     point = {"gamma": 0.95, "kl_coef": 2.0, "entropy_coef": 0.02, "critic_lr": 1e-3, "actor_reg": 0.01}
     static = make_trainer(NSACConfig(**TINY, **point))
@@ -91,25 +71,36 @@ def _sweep_script():
     return script
 
 
-def test_sweep_script_writes_one_row_per_grid_point(tmp_path, capsys):
+def test_sweep_script_rows_and_curves_match_separate_runs_of_each_point(tmp_path, capsys):
     script = _sweep_script()
     grid = tmp_path / "grid.toml"
     grid.write_text(
-        'env = "CartPole-v1"\nseeds = 2\nseed = 0\neval_episodes = 2\n'
-        "[config]\nnum_envs = 4\nrollout_steps = 16\ntotal_steps = 128\nnum_rules = 2\nmax_conditions = 2\n"
-        "[grid]\ncritic_lr = [1e-3, 2.5e-3]\ngamma = [0.9, 0.99]\n"
+        'env = "CartPole-v1"\nseeds = 2\nseed = 3\neval_episodes = 2\n'
+        "[config]\nnum_envs = 4\nrollout_steps = 16\ntotal_steps = 384\nnum_rules = 3\nmax_conditions = 2\n"
+        "[grid]\nkl_coef = [0.5, 5.0]\nentropy_coef = [0.05]\n"
     )
     out = tmp_path / "out"
     assert script.main(["--grid", str(grid), "--out", str(out)]) == 0
     with open(out / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [(float(r["critic_lr"]), float(r["gamma"])) for r in rows] == [
-        (1e-3, 0.9), (1e-3, 0.99), (2.5e-3, 0.9), (2.5e-3, 0.99)]
+    assert [(float(r["kl_coef"]), float(r["entropy_coef"])) for r in rows] == [(0.5, 0.05), (5.0, 0.05)]
     summary = json.loads((out / "sweep.json").read_text())
-    assert summary["runs"] == 8 and len(summary["rows"]) == 4
+    assert summary["runs"] == 4 and all(len(r["final_return_per_seed"]) == 2 for r in summary["rows"])
+    assert "point   1" in capsys.readouterr().out
+    curves = np.full((2, 2, 6), np.nan)                       # [point, seed, update]
     with open(out / "sweep_curves.csv") as f:
-        assert sum(1 for _ in f) == 1 + 8 * 2       # header + runs x updates
-    assert "point   3" in capsys.readouterr().out
+        for r in csv.DictReader(f):
+            curves[int(r["point"]), int(r["seed"]), int(r["update"]) - 1] = float(r["return_mean"] or "nan")
+    # the two points' seeds train differently from update 2 on...
+    assert not np.array_equal(curves[0, :, :2], curves[1, :, :2], equal_nan=True)
+    # ...and the second point's rows are what a separate run of its config gives. A batch of 4
+    # runs instead of 2 reassociates float32 sums, which can flip a threshold choice from update
+    # 3 on (test_traced_... checks equal batches in full); the first two updates' returns pin
+    # the seed streams and which rows got which hyperparameters
+    config = NSACConfig(**{**TINY, "kl_coef": 5.0, "entropy_coef": 0.05})
+    alone = run_training(config, 2, 3, log=lambda m: None)
+    np.testing.assert_allclose(curves[1, :, :2], np.asarray(alone.metrics["return_mean"])[:, :2], rtol=1e-5,
+                               equal_nan=True)
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[grid]\nnum_envs = [4, 8]\n")
