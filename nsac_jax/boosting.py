@@ -135,11 +135,15 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     """Add (or, once full, replace) one rule per action and refit; see the module docstring."""
     actions = jnp.arange(ensemble.num_actions)
     slots, full = select_slots(ensemble)
+
+    def grow(base):
+        """OGB-search one rule per action on ``base``, put it into ``slots`` and refit."""
+        conj = search_rules(base, batch, score_gradient(base, batch, sample_loss), cfg)
+        return _refit(set_rule(base, actions, slots, conj, jnp.isfinite(conj.score)), batch, sample_loss, cfg), conj
+
     if cfg.grow_only:
-        conj = search_rules(ensemble, batch, score_gradient(ensemble, batch, sample_loss), cfg)
-        grown = _refit(set_rule(ensemble, actions, slots, conj, jnp.isfinite(conj.score)), batch, sample_loss, cfg)
-        loss = ensemble_loss(grown, batch, sample_loss, cfg.reg)
-        return grown, StepInfo(loss, full, jnp.ones((), bool), conj.score)
+        grown, conj = grow(ensemble)
+        return grown, StepInfo(ensemble_loss(grown, batch, sample_loss, cfg.reg), full, jnp.ones((), bool), conj.score)
     previous = _refit(ensemble, batch, sample_loss, cfg)
     unused = ogb.Conjunction(
         ensemble.features[actions, slots], ensemble.thresholds[actions, slots],
@@ -147,9 +151,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         jnp.zeros(ensemble.num_actions),
     )
     reduced = _refit(set_rule(ensemble, actions, slots, unused, jnp.zeros_like(full)), batch, sample_loss, cfg)
-    conj = search_rules(reduced, batch, score_gradient(reduced, batch, sample_loss), cfg)
-    found = jnp.isfinite(conj.score)
-    grown = _refit(set_rule(reduced, actions, slots, conj, found), batch, sample_loss, cfg)
+    grown, conj = grow(reduced)
     previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg)
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg)
     replacing = jnp.any(full)
