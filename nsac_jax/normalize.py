@@ -23,7 +23,8 @@ def init_stats(dim: int) -> RunningStats:
 
 
 def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
-    """Merge a batch x [n, d] into the statistics."""
+    """Merge a batch x [..., d] (every leading axis is samples) into the statistics."""
+    x = x.reshape(-1, x.shape[-1])
     n = jnp.asarray(x.shape[0], jnp.float32)
     batch_mean = x.mean(axis=0)
     batch_m2 = jnp.sum((x - batch_mean) ** 2, axis=0)
@@ -39,3 +40,12 @@ def normalize(stats: RunningStats, x: jax.Array) -> jax.Array:
     var = stats.m2 / jnp.maximum(stats.count, 1.0)
     std = jnp.where(var > 0.0, jnp.sqrt(var + 1e-8), 1.0)
     return jnp.clip((x - stats.mean) / std, -CLIP, CLIP)
+
+
+def identity(obs: jax.Array) -> jax.Array:
+    return obs
+
+
+def inputs_of(enabled: bool, stats: RunningStats):
+    """``obs [..., d] -> network input``: normalised by ``stats`` when ``enabled``, else raw."""
+    return (lambda obs: normalize(stats, obs)) if enabled else identity

@@ -119,7 +119,7 @@ class Trainer:
         c = self.config
         obs, next_obs = traj.obs, traj.next_obs
         if c.normalize_critic_obs:
-            state = state.replace(obs_stats=update_stats(state.obs_stats, obs.reshape(-1, self.obs_dim)))
+            state = state.replace(obs_stats=update_stats(state.obs_stats, obs))
             obs, next_obs = normalize(state.obs_stats, obs), normalize(state.obs_stats, next_obs)
         values = self.critic.apply(state.critic_params, obs)
         next_values = self.critic.apply(state.critic_params, next_obs)

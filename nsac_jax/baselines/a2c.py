@@ -37,11 +37,11 @@ import optax
 from flax import struct
 
 from nsac_jax import advantages as adv_lib
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, make_train_fn,
-                                       obs_input, observed_stats)
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, make_train_fn,
+                                       obs_input)
 from nsac_jax.configbase import check_bool, check_float, check_hidden
 from nsac_jax.critic import MLP
-from nsac_jax.normalize import RunningStats
+from nsac_jax.normalize import RunningStats, identity, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, reset_runner
 
 
@@ -49,11 +49,7 @@ from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, rese
 # The shared pieces: an MLP softmax policy and one A2C actor update with a pluggable critic.
 
 
-def _raw(obs: jax.Array) -> jax.Array:
-    return obs
-
-
-def mlp_policy(actor: MLP, params, inputs: Callable[[jax.Array], jax.Array] = _raw):
+def mlp_policy(actor: MLP, params, inputs: Callable[[jax.Array], jax.Array] = identity):
     """``act(key, obs [E, d]) -> (actions [E], log_probs [E, A])`` of the softmax of ``actor``
     applied to ``inputs(obs)`` (e.g. normalised observations)."""
 
@@ -85,7 +81,7 @@ def a2c_step(
     num_steps: int,
     critic_step: Callable[[jax.Array, Transition], tuple[jax.Array, Any]],
     entropy_coef: float,
-    inputs: Callable[[jax.Array], jax.Array] = _raw,
+    inputs: Callable[[jax.Array], jax.Array] = identity,
 ):
     """One A2C update: collect ``num_steps`` steps with the actor (which sees ``inputs(obs)``),
     ``critic_step(key, traj) -> (advantages [S, E], aux)`` (which also trains the critic), one
@@ -174,7 +170,7 @@ class A2CTrainer(BaselineTrainer):
         critic_params = self.critic.init(critic_key, runner.obs)
         opt = self.optimizer
         return A2CState(runner, actor_params, opt.init(actor_params), critic_params, opt.init(critic_params),
-                        initial_stats(runner.obs), key, jnp.zeros((), jnp.int32))
+                        update_stats(init_stats(self.obs_dim), runner.obs), key, jnp.zeros((), jnp.int32))
 
     def update(self, state: A2CState, _=None):
         c = self.config
@@ -211,7 +207,7 @@ class A2CTrainer(BaselineTrainer):
             "finite": all_finite(actor_params, critic_params),
         }
         state = A2CState(runner, actor_params, actor_opt_state, critic_params, critic_opt_state,
-                         observed_stats(state.obs_stats, traj.obs), key, state.update + 1)
+                         update_stats(state.obs_stats, traj.obs), key, state.update + 1)
         return state, metrics
 
     def greedy(self, state: A2CState, obs: jax.Array) -> jax.Array:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from nsac_jax.configbase import ConfigBase, build_trainer, check_bool, check_env, check_int  # noqa: F401 (build_trainer re-exported)
 from nsac_jax.critic import MLP
-from nsac_jax.normalize import RunningStats, init_stats, normalize, update_stats
+from nsac_jax.normalize import RunningStats, inputs_of
 
 
 def all_finite(*trees) -> jax.Array:
@@ -80,19 +80,7 @@ class NeuralConfig(BaselineConfig):
 
 def obs_input(config: NeuralConfig, stats: RunningStats):
     """``obs [..., d] -> network input``: normalised by ``stats`` when ``config.normalize_obs``."""
-    if config.normalize_obs:
-        return lambda obs: normalize(stats, obs)
-    return lambda obs: obs
-
-
-def initial_stats(obs: jax.Array) -> RunningStats:
-    """Running statistics seeded with the reset observations ``obs [E, d]``."""
-    return update_stats(init_stats(obs.shape[-1]), obs)
-
-
-def observed_stats(stats: RunningStats, obs: jax.Array) -> RunningStats:
-    """``stats`` merged with a rollout's observations ``obs [S, E, d]`` (for the next update)."""
-    return update_stats(stats, obs.reshape(-1, obs.shape[-1]))
+    return inputs_of(config.normalize_obs, stats)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -38,11 +38,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, linear_schedule,
-                                       make_train_fn, obs_input, observed_stats)
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, linear_schedule,
+                                       make_train_fn, obs_input)
 from nsac_jax.configbase import check_float, check_hidden, check_int
 from nsac_jax.critic import MLP
-from nsac_jax.normalize import RunningStats
+from nsac_jax.normalize import RunningStats, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 _ZOO_NET = (256, 256)
@@ -165,7 +165,7 @@ class DQNTrainer(BaselineTrainer):
         replay = Replay(jnp.zeros((n, d), jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32),
                         jnp.zeros((n, d), jnp.float32), jnp.zeros(n, jnp.float32),
                         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-        return DQNState(runner, params, params, self.optimizer.init(params), replay, initial_stats(runner.obs), key,
+        return DQNState(runner, params, params, self.optimizer.init(params), replay, update_stats(init_stats(self.obs_dim), runner.obs), key,
                         jnp.zeros((), jnp.int32))
 
     def epsilon(self, env_steps: jax.Array) -> jax.Array:
@@ -237,7 +237,7 @@ class DQNTrainer(BaselineTrainer):
             "epsilon": eps,
             "finite": all_finite(new_params),
         }
-        state = DQNState(runner, new_params, target_params, opt_state, replay, observed_stats(state.obs_stats, traj.obs),
+        state = DQNState(runner, new_params, target_params, opt_state, replay, update_stats(state.obs_stats, traj.obs),
                          key, state.update + 1)
         return state, metrics
 

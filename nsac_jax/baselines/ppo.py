@@ -40,11 +40,11 @@ from flax import struct
 
 from nsac_jax import advantages as adv_lib
 from nsac_jax.baselines.a2c import mlp_policy
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, initial_stats, linear_schedule,
-                                       make_train_fn, obs_input, observed_stats)
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, linear_schedule,
+                                       make_train_fn, obs_input)
 from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
 from nsac_jax.critic import fit_minibatches
-from nsac_jax.normalize import RunningStats
+from nsac_jax.normalize import RunningStats, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 SCHEDULES = ("constant", "linear")
@@ -137,7 +137,7 @@ class PPOTrainer(BaselineTrainer):
         env_key, actor_key, critic_key, key = jax.random.split(key, 4)
         runner = reset_runner(env_key, self.env, self.env_params, self.config.num_envs)
         params = (self.actor.init(actor_key, runner.obs), self.critic.init(critic_key, runner.obs))
-        return PPOState(runner, params, self.optimizer.init(params), initial_stats(runner.obs), key,
+        return PPOState(runner, params, self.optimizer.init(params), update_stats(init_stats(self.obs_dim), runner.obs), key,
                         jnp.zeros((), jnp.int32))
 
     def loss(self, clip):
@@ -186,7 +186,7 @@ class PPOTrainer(BaselineTrainer):
             "entropy": -jnp.mean(jnp.sum(probs * traj.log_probs, axis=-1)),
             "finite": all_finite(params),
         }
-        state = PPOState(runner, params, opt_state, observed_stats(state.obs_stats, traj.obs), key, state.update + 1)
+        state = PPOState(runner, params, opt_state, update_stats(state.obs_stats, traj.obs), key, state.update + 1)
         return state, metrics
 
     def greedy(self, state: PPOState, obs: jax.Array) -> jax.Array:
