@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 import envs
+from bench_common import blackjack_exact_values
 from envs import blackjack, postman
 from nsac_jax.config import NSACConfig
 from nsac_jax.files import write_json_atomic
@@ -29,13 +30,6 @@ from nsac_jax.train_cli import evaluate_states, run_training
 
 RESULTS = Path(__file__).parent / "results"
 BUDGETS = {"Blackjack-v1": 1_000_000, "Postman-v0": 2_000_000}
-
-
-def blackjack_exact(policy: RulePolicy, params) -> float:
-    """Exact value of the greedy policy: its action at every observation [player, dealer, ace]."""
-    grid = np.array([[p, d, a] for p in range(22) for d in range(11) for a in range(2)], np.float32)
-    hit = np.asarray(policy.act(grid)).reshape(22, 11, 2)
-    return float(blackjack.policy_value(params, hit))
 
 
 def run_env(env_id: str, seeds: int, scale: float, episodes: int) -> dict:
@@ -51,7 +45,7 @@ def run_env(env_id: str, seeds: int, scale: float, episodes: int) -> dict:
         policy.save(out / f"policy_seed{i}.json")
         policies.append(policy)
     if env_id == "Blackjack-v1":
-        values = [blackjack_exact(p, params) for p in policies]
+        values = blackjack_exact_values(outcome.trainer, outcome.state).tolist()
         optimal = blackjack.optimal_policy_value(params)[0]
         gap_ok = float(np.mean(values)) >= optimal - 0.01
         how = "exact value of the greedy policy"

@@ -128,6 +128,13 @@ def _first_nonfinite(finite: np.ndarray, first_update: int) -> tuple[int, int] |
     return first_update + update, int(np.argmax(bad[:, update]))
 
 
+def seed_plan(config, num_seeds: int, devices: int | None = None):
+    """The sharding plan for ``num_seeds`` runs of ``config``: host-callback envs (``sinergym:``)
+    run seeds one after another, every other env shards them (``sharding.plan_seeds``)."""
+    return sharding.plan_seeds(num_seeds, devices, host_bound=config.env.startswith("sinergym:"),
+                               num_envs=config.num_envs)
+
+
 def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = "nsac",
                  checkpointing: Checkpointing | None = None, resume: Path | None = None,
                  devices: int | None = None):
@@ -143,8 +150,7 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
     -> RunOutcome.
     """
     trainer = ALGOS[algo].make_trainer(config)
-    plan = sharding.plan_seeds(num_seeds, devices, host_bound=config.env.startswith("sinergym:"),
-                               num_envs=config.num_envs)
+    plan = seed_plan(config, num_seeds, devices)
     keys = plan.put(seed_keys(base_seed, num_seeds))
     chunk = _chunk_size(config.num_updates)
     t0 = time.perf_counter()
@@ -218,8 +224,8 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
 
 def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=None) -> np.ndarray:
     """Greedy returns [seeds, episodes] of the trained policies in vmapped train states (host
-    arrays), sharded over the devices of ``plan`` (a ``sharding.SeedPlan``) when given; seeds of
-    a ``sinergym:`` env (host callbacks, no vmap) are evaluated one after another."""
+    arrays), on the devices of ``plan`` (default: :func:`seed_plan` on one device, which runs the
+    seeds of a ``sinergym:`` env one after another)."""
     limit = episode_limit(trainer.env_params)
 
     def one(key, state):
@@ -227,11 +233,8 @@ def evaluate_states(trainer, states, base_seed: int, num_episodes: int, plan=Non
 
     num_seeds = jax.tree.leaves(states)[0].shape[0]
     keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(base_seed, num_seeds))
-    if plan is None and trainer.config.env.startswith("sinergym:"):
-        plan = sharding.SequentialPlan(num_seeds)   # host-callback envs: no vmap over seeds
-    if plan is not None:
-        return np.asarray(plan.map(one, keys, states))
-    return np.asarray(jax.jit(jax.vmap(one))(keys, states))
+    plan = plan if plan is not None else seed_plan(trainer.config, num_seeds, devices=1)
+    return np.asarray(plan.map(one, keys, states))
 
 
 def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
