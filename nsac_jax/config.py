@@ -24,7 +24,8 @@ class NSACConfig(ConfigBase):
     ``max_conditions`` conditions, thresholds at ``num_thresholds`` batch quantiles per feature,
     ``search`` "greedy" or "beam" (``beam_width``), ``newton_steps`` damped Newton steps on the
     actor loss with L2 penalty ``actor_reg`` and KL penalty ``kl_coef`` to the rollout policy (the
-    trust region), entropy bonus ``entropy_coef``, ``replacement`` of the weakest rule once full.
+    trust region), entropy bonus ``entropy_coef``, ``replacement`` of the weakest rule once full;
+    ``actor_exclude`` names observation features the rules may not test (the critic still sees them).
     ``warm_start_steps`` env steps of neural A2C (MLP actor, lr ``warm_start_lr``) first.
     """
 
@@ -54,6 +55,7 @@ class NSACConfig(ConfigBase):
     ogb_eps: float = 1e-4
     warm_start_steps: int = 0
     warm_start_lr: float = 7e-4
+    actor_exclude: tuple[str, ...] = ()
 
     @property
     def steps_per_update(self) -> int:
@@ -67,8 +69,12 @@ class NSACConfig(ConfigBase):
     def warm_start_updates(self) -> int:
         return self.warm_start_steps // self.steps_per_update
 
-    def validate(self, obs_dim: int | None = None) -> NSACConfig:
-        """Raise ``ValueError`` naming the first bad field and its allowed range; returns self."""
+    def validate(self, spec=None) -> NSACConfig:
+        """Raise ``ValueError`` naming the first bad field and its allowed range; returns self.
+
+        ``spec`` (the env's ``envs.EnvSpec``) adds the checks that depend on the env: at most two
+        conditions per feature, ``actor_exclude`` names among its features."""
+        obs_dim = None if spec is None else spec.obs_dim
         for name in ("num_rules", "max_conditions", "num_envs", "rollout_steps", "total_steps",
                      "critic_epochs", "critic_minibatches", "num_thresholds", "beam_width", "newton_steps"):
             check_int(name, getattr(self, name), 1)
@@ -92,6 +98,7 @@ class NSACConfig(ConfigBase):
         for name in ("normalize_advantages", "normalize_critic_obs", "replacement"):
             check_bool(name, getattr(self, name))
         check_env(self.env)
+        self._check_actor_exclude(spec)
         if self.num_envs * self.rollout_steps < self.critic_minibatches:
             raise ValueError(
                 f"critic_minibatches: expected at most num_envs * rollout_steps = "
@@ -102,4 +109,18 @@ class NSACConfig(ConfigBase):
                 f"warm_start_steps: expected fewer than total_steps = {self.total_steps}, got {self.warm_start_steps}"
             )
         return self
+
+    def _check_actor_exclude(self, spec) -> None:
+        names = self.actor_exclude
+        if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names) or len(set(names)) < len(names):
+            raise ValueError(f"actor_exclude: expected a list of distinct feature names, got {names!r}")
+        if spec is None:
+            return
+        unknown = [n for n in names if n not in spec.feature_names]
+        if unknown:
+            raise ValueError(
+                f"actor_exclude: {unknown} are not features of {spec.id}; its features: {', '.join(spec.feature_names)}"
+            )
+        if len(names) == spec.obs_dim:
+            raise ValueError(f"actor_exclude: excludes all {spec.obs_dim} features of {spec.id}; the rules need one")
 

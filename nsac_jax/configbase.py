@@ -72,7 +72,7 @@ def coerce_field(key: str, kind: type | None, value: Any) -> Any:
     """Check one mapping value against its field's base type; lists become tuples."""
     if kind is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{key}: expected a list of integers, got {value!r}")
+            raise ValueError(f"{key}: expected a list, got {value!r}")
         return tuple(value)
     if kind is bool:
         check_bool(key, value)
@@ -111,12 +111,12 @@ class ConfigBase:
 
 def build_trainer(trainer_cls, config_cls, config):
     """Type-check ``config``, make its env, validate the config against the env (``ValueError``
-    naming the bad field) and build ``trainer_cls(config, env, env_params, obs_dim, num_actions)``."""
+    naming the bad field) and build ``trainer_cls(config, env, env_params, spec)``."""
     import envs
 
     if not isinstance(config, config_cls):
         raise TypeError(f"config: expected a {config_cls.__name__}, got {type(config).__name__}")
     env, env_params = envs.make(config.env)
     spec = envs.spec(config.env)
-    config.validate(spec.obs_dim)
-    return trainer_cls(config, env, env_params, spec.obs_dim, spec.num_actions)
+    config.validate(spec)
+    return trainer_cls(config, env, env_params, spec)

@@ -84,3 +84,9 @@ def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | N
     thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
     valid = jnp.ones(thresholds.shape, bool)
     return Propositions(thresholds, valid, valid)
+
+
+def restrict(props: Propositions, allowed: jax.Array) -> Propositions:
+    """Only features with ``allowed`` [d] true stay candidates (thresholds unchanged)."""
+    allowed = jnp.asarray(allowed, bool)[:, None]
+    return props.replace(le_valid=props.le_valid & allowed, ge_valid=props.ge_valid & allowed)

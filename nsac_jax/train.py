@@ -16,9 +16,11 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
+import envs
 from nsac_jax import advantages as adv_lib
 from nsac_jax import boosting, propositions
 from nsac_jax.config import NSACConfig
@@ -74,8 +76,15 @@ class Trainer:
     config: NSACConfig
     env: Any
     env_params: Any
-    obs_dim: int
-    num_actions: int
+    spec: envs.EnvSpec  # of config.env
+
+    @property
+    def obs_dim(self) -> int:
+        return self.spec.obs_dim
+
+    @property
+    def num_actions(self) -> int:
+        return self.spec.num_actions
 
     @property
     def critic(self) -> MLP:
@@ -92,6 +101,11 @@ class Trainer:
             search=c.search, beam_width=c.beam_width, eps=c.ogb_eps, reg=c.actor_reg,
             newton_steps=c.newton_steps, replacement=c.replacement,
         )
+
+    @property
+    def rule_features(self) -> np.ndarray:
+        """[d] bool: the features rules may test (all but ``config.actor_exclude``)."""
+        return np.array([name not in self.config.actor_exclude for name in self.spec.feature_names])
 
     def init(self, key: jax.Array) -> TrainState:
         c = self.config
@@ -152,7 +166,7 @@ class Trainer:
         weight = jnp.full(n, 1.0 / n, jnp.float32)
         batch = boosting.Batch(
             x, (traj.action.reshape(n), adv, old_logp), weight,
-            propositions.quantile_thresholds(x, c.num_thresholds),
+            propositions.restrict(propositions.quantile_thresholds(x, c.num_thresholds), self.rule_features),
         )
         loss = policy_gradient_loss(c.kl_coef, c.entropy_coef)
         ensemble, info = boosting.boost_step(ensemble, batch, loss, self.search)

@@ -67,7 +67,7 @@ def resolve_config(args):
             values[field] = getattr(args, flag)
     try:
         config = config_cls.from_dict(values)
-        config.validate(envs.spec(config.env).obs_dim)
+        config.validate(envs.spec(config.env))
     except ValueError as e:
         raise UsageError(f"nsac train: {e}") from None
     return config

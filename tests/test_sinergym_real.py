@@ -1,7 +1,6 @@
 """Real Sinergym/EnergyPlus through the bridge, a few hundred steps (installs the worker env)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

@@ -86,6 +86,33 @@ def test_warm_start_hands_over_the_critic():
     assert int(first.update) == 1 and int(warm.update) == 0
 
 
+def _tested_features(ensemble) -> set[int]:
+    used = np.asarray(ensemble.cond_mask) & np.asarray(ensemble.rule_mask)[..., None]
+    return set(np.asarray(ensemble.features)[used].tolist())
+
+
+def test_actor_exclude_keeps_features_out_of_the_rules():
+    names = envs.spec("CartPole-v1").feature_names
+    base = dict(TINY, num_rules=4, total_steps=4 * 16 * 6)
+    free = jax.jit(make_train(NSACConfig(env="CartPole-v1", **base)))(jax.random.key(1))
+    used = _tested_features(free.ensemble)
+    assert used, "the unrestricted run tests no feature: the check below would be vacuous"
+    excluded = tuple(names[i] for i in sorted(used)[:2])
+    kept = jax.jit(make_train(NSACConfig(env="CartPole-v1", actor_exclude=excluded, **base)))(jax.random.key(1))
+    assert int(kept.metrics["rules"][-1]) >= 1
+    assert not _tested_features(kept.ensemble) & {names.index(n) for n in excluded}
+
+
+def test_actor_exclude_validation():
+    with pytest.raises(ValueError, match="actor_exclude.*not features of CartPole-v1"):
+        make_trainer(NSACConfig(actor_exclude=("pole_angel",)))
+    with pytest.raises(ValueError, match="actor_exclude.*excludes all 4"):
+        make_trainer(NSACConfig(actor_exclude=envs.spec("CartPole-v1").feature_names))
+    with pytest.raises(ValueError, match="actor_exclude.*distinct"):
+        make_trainer(NSACConfig(actor_exclude=("pole_angle", "pole_angle")))
+    assert NSACConfig.from_dict({"actor_exclude": ["pole_angle"]}).actor_exclude == ("pole_angle",)
+
+
 def test_config_validation_names_the_field():
     with pytest.raises(ValueError, match="num_rules"):
         make_trainer(NSACConfig(num_rules=0))

@@ -130,8 +130,8 @@ class A2CConfig(NeuralConfig):
     normalize_advantages: bool = False
     hidden: tuple[int, ...] = (64, 64)
 
-    def validate(self, obs_dim: int | None = None) -> A2CConfig:
-        super().validate(obs_dim)
+    def validate(self, spec=None) -> A2CConfig:
+        super().validate(spec)
         for name in ("gamma", "gae_lambda", "rms_decay"):
             check_float(name, getattr(self, name), 0.0, 1.0)
         for name in ("lr", "rms_eps", "max_grad_norm"):

@@ -51,7 +51,7 @@ class BaselineConfig(ConfigBase):
     def num_updates(self) -> int:
         return max(1, self.total_steps // self.steps_per_update)
 
-    def validate(self, obs_dim: int | None = None):
+    def validate(self, spec=None):
         """Raise ``ValueError`` naming the first bad field; returns self. Subclasses extend it."""
         check_env(self.env)
         for name in ("num_envs", "rollout_steps", "total_steps"):
@@ -72,8 +72,8 @@ class NeuralConfig(BaselineConfig):
 
     normalize_obs: bool | None = None  # None: the env's table value, else False (DEFAULTS)
 
-    def validate(self, obs_dim: int | None = None):
-        super().validate(obs_dim)
+    def validate(self, spec=None):
+        super().validate(spec)
         check_bool("normalize_obs", self.normalize_obs)
         return self
 
@@ -90,8 +90,15 @@ class BaselineTrainer:
     config: Any
     env: Any
     env_params: Any
-    obs_dim: int
-    num_actions: int
+    spec: Any  # envs.EnvSpec of config.env
+
+    @property
+    def obs_dim(self) -> int:
+        return self.spec.obs_dim
+
+    @property
+    def num_actions(self) -> int:
+        return self.spec.num_actions
 
     def run(self, state, num_updates: int):
         """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""

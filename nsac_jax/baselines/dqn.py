@@ -93,8 +93,8 @@ class DQNConfig(NeuralConfig):
     def num_gradient_steps(self) -> int:
         return self.steps_per_update if self.gradient_steps == -1 else self.gradient_steps
 
-    def validate(self, obs_dim: int | None = None) -> DQNConfig:
-        super().validate(obs_dim)
+    def validate(self, spec=None) -> DQNConfig:
+        super().validate(spec)
         for name in ("batch_size", "target_update_interval"):
             check_int(name, getattr(self, name), 1)
         check_int("buffer_size", self.buffer_size, self.steps_per_update)

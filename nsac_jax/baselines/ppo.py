@@ -96,8 +96,8 @@ class PPOConfig(NeuralConfig):
     def num_minibatches(self) -> int:
         return max(1, self.steps_per_update // self.minibatch_size)
 
-    def validate(self, obs_dim: int | None = None) -> PPOConfig:
-        super().validate(obs_dim)
+    def validate(self, spec=None) -> PPOConfig:
+        super().validate(spec)
         check_int("minibatch_size", self.minibatch_size, 1, self.num_envs * self.rollout_steps)
         check_int("num_epochs", self.num_epochs, 1)
         for name in ("gamma", "gae_lambda"):

@@ -110,8 +110,8 @@ class QTableConfig(BaselineConfig):
     bins: int | None = None
     max_table_size: int = 2**20
 
-    def validate(self, obs_dim: int | None = None) -> QTableConfig:
-        super().validate(obs_dim)
+    def validate(self, spec=None) -> QTableConfig:
+        super().validate(spec)
         check_float("lr", self.lr, 0.0, 1.0, low_open=True)
         check_choice("lr_schedule", self.lr_schedule, LR_SCHEDULES)
         for name in ("gamma", "exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
