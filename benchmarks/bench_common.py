@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import time
 from pathlib import Path
@@ -84,23 +85,35 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
 
 
 class Store:
-    """Cells in one JSON file; a cell is reused when its ``settings`` match (resumable runs)."""
+    """Cells in one JSON file; a cell is reused when its ``settings`` match (resumable runs).
+
+    Writes re-read the file under an exclusive lock and change only their own key, so two
+    benchmark processes filling different cells of one file do not drop each other's cells."""
 
     def __init__(self, path: Path):
         self.path = path
-        self.data = json.loads(path.read_text()) if path.exists() else {"cells": {}}
+        self.data = self._read()
+
+    def _read(self) -> dict:
+        return json.loads(self.path.read_text()) if self.path.exists() else {"cells": {}}
+
+    def _update(self, change) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_name(self.path.name + ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            self.data = self._read()
+            change(self.data)
+            write_json_atomic(self.path, self.data)
 
     def get(self, key: str, settings: dict) -> dict | None:
         cell = self.data["cells"].get(key)
         return cell if cell is not None and cell.get("settings") == settings else None
 
     def put(self, key: str, settings: dict, record: dict) -> None:
-        self.data["cells"][key] = {**record, "settings": settings}
-        write_json_atomic(self.path, self.data)
+        self._update(lambda data: data["cells"].__setitem__(key, {**record, "settings": settings}))
 
     def meta(self, **values) -> None:
-        self.data.update(values)
-        write_json_atomic(self.path, self.data)
+        self._update(lambda data: data.update(values))
 
 
 def fmt(mean: float | None, std: float | None = None, digits: int = 2) -> str:

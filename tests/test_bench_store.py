@@ -1,0 +1,34 @@
+"""benchmarks/bench_common.Store: resumable result cells that concurrent benchmark runs share."""
+
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+try:
+    from bench_common import Store
+finally:
+    sys.path.pop(0)
+
+
+def test_cells_are_reused_only_with_equal_settings(tmp_path):
+    path = tmp_path / "t.json"
+    Store(path).put("CartPole-v1|nsac", {"seeds": 2}, {"return_mean": 1.0})
+    store = Store(path)
+    assert store.get("CartPole-v1|nsac", {"seeds": 2})["return_mean"] == 1.0
+    assert store.get("CartPole-v1|nsac", {"seeds": 3}) is None
+    assert store.get("Acrobot-v1|nsac", {"seeds": 2}) is None
+
+
+def test_two_stores_on_one_file_keep_each_others_cells(tmp_path):
+    path = tmp_path / "t.json"
+    first, second = Store(path), Store(path)  # two benchmark processes opened the file
+    first.put("a|nsac", {"seeds": 1}, {"return_mean": 1.0})
+    second.put("b|ppo", {"seeds": 1}, {"return_mean": 2.0})
+    second.meta(jax_version="x")
+    first.put("c|dqn", {"seeds": 1}, {"return_mean": 3.0})
+    on_disk = json.loads(path.read_text())
+    assert set(on_disk["cells"]) == {"a|nsac", "b|ppo", "c|dqn"}
+    assert on_disk["jax_version"] == "x"
+    assert first.get("b|ppo", {"seeds": 1})["return_mean"] == 2.0  # a write refreshes the view
