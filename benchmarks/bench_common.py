@@ -120,7 +120,7 @@ def fmt(mean: float | None, std: float | None = None, digits: int = 2) -> str:
     if mean is None:
         return "—"
     big = abs(mean) >= 1e4
-    m = f"{mean:,.0f}" if big else f"{mean:.{digits}f}"
+    m = f"{mean:,.0f}" if big else f"{mean:,.{digits}f}"
     if std is None:
         return m
-    return f"{m} ± {std:,.0f}" if big else f"{m} ± {std:.{digits}f}"
+    return f"{m} ± {std:,.0f}" if big else f"{m} ± {std:,.{digits}f}"

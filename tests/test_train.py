@@ -103,6 +103,15 @@ def test_actor_exclude_keeps_features_out_of_the_rules():
     assert not _tested_features(kept.ensemble) & {names.index(n) for n in excluded}
 
 
+def test_actor_exclude_traces_on_hvac_5zone():
+    """The allowed-feature mask is built eagerly: building it from the env under trace failed here."""
+    config = NSACConfig(env="HVAC-5Zone-v0", actor_exclude=("heating_setpoint", "cooling_setpoint"), **TINY)
+    trainer = make_trainer(config)
+    assert trainer.rule_features.sum() == trainer.obs_dim - 2
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    jax.eval_shape(trainer.update, state, None)
+
+
 def test_actor_exclude_validation():
     with pytest.raises(ValueError, match="actor_exclude.*not features of CartPole-v1"):
         make_trainer(NSACConfig(actor_exclude=("pole_angel",)))
