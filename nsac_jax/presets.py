@@ -14,12 +14,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "MountainCar-v0": {"total_steps": 1_000_000, "normalize_critic_obs": True, "entropy_coef": 0.01, "gamma": 0.995},
     # 15-minute steps, observations from month numbers to watts: the critic needs normalised inputs.
     "HVAC-1Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
-    # Rules may not test the setpoints (the previous action): a seed whose greedy policy keyed on
-    # heating_setpoint locked into low winter setpoints (10 seeds without: 3 collapse to -20,000..-31,000).
-    "HVAC-5Zone-v0": {
-        "total_steps": 20 * 35_040, "normalize_critic_obs": True,
-        "actor_exclude": ("heating_setpoint", "cooling_setpoint"),
-    },
+    # Tried and not kept: actor_exclude = ("heating_setpoint", "cooling_setpoint") (the rules may
+    # not test the previous action) gave 10 seeds -16,405 +- 8,041 against -15,572 +- 8,077
+    # without; 4 seeds still collapse below -20,000.
+    "HVAC-5Zone-v0": {"total_steps": 20 * 35_040, "normalize_critic_obs": True},
 }
 
 
