@@ -18,6 +18,20 @@ def _quiet(b: hvac.BuildingParams) -> hvac.BuildingParams:
                      perimeter_aperture=jnp.float32(0.0))
 
 
+def test_network_solve_matches_numpy_on_the_building_systems():
+    """The explicit 2 x 2 inverse (one zone) equals float64 LU on systems of the building's scale."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        cap = 10.0 ** rng.uniform(5, 8, 2)
+        ua = 10.0 ** rng.uniform(1, 3.5, 3)  # to outdoors, air-mass, mass-ground
+        lap = np.array([[ua[0] + ua[1], -ua[1]], [-ua[1], ua[1] + ua[2]]])
+        system = np.diag(cap) + hvac.DT_SECONDS * lap
+        rhs = rng.normal(0, 1, (2, 2)) * np.array([[1e8], [1e3]])
+        got = np.asarray(hvac.solve_network(jnp.asarray(system, jnp.float32), jnp.asarray(rhs, jnp.float32)))
+        want = np.linalg.solve(system, rhs)
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-6 * np.abs(want).max())
+
+
 @pytest.mark.parametrize("num_zones", [1, 5])
 def test_energy_balance_without_gains(num_zones):
     """No heat from nothing: stored heat changes by exactly the heat exchanged with outdoors,
