@@ -19,17 +19,21 @@ from fastogb_cases import fastogb_fit, make_data
 
 # (seed, n, d) where fastogb's greedy path meets no exact tie between different projected
 # extents (fastogb spec, section 10), so the paths must agree to rounding: both losses on the
-# first list, squared loss only on the second.
-BOTH_LOSSES = [(0, 1000, 4), (0, 2000, 6), (1, 1000, 4), (1, 5000, 8), (2, 1000, 4), (2, 2000, 6),
+# first list, squared loss only on the second, logistic only on the third. Whether a near-tie
+# inside the greedy conjunction search breaks the same way depends on the CPU's rounding: on an
+# AMD EPYC without AVX-512, (0, 1000, 4) squared parts at rule 7 (both valid greedy paths; ours
+# reaches risk 1.0758 there, fastogb 1.1033), so that case is logistic only.
+BOTH_LOSSES = [(0, 2000, 6), (1, 1000, 4), (1, 5000, 8), (2, 1000, 4), (2, 2000, 6),
                (2, 10000, 10), (3, 10000, 10)]
+LOGISTIC_ONLY = [(0, 1000, 4)]
 SQUARED_ONLY = [(0, 500, 2), (0, 5000, 8), (0, 10000, 10), (3, 1000, 4), (3, 2000, 6)]
 ALL_CASES = ([(s, n, d, "squared") for s, n, d in BOTH_LOSSES + SQUARED_ONLY]
-             + [(s, n, d, "logistic") for s, n, d in BOTH_LOSSES])
+             + [(s, n, d, "logistic") for s, n, d in BOTH_LOSSES + LOGISTIC_ONLY])
 # Every (n, d, loss) costs one compilation (~4 s here), so the default run covers seeds 0-3,
-# n 500-10,000, d 2-10 and both losses with 7 of them; NSAC_FULL_PARITY=1 runs all 21 cases.
+# n 500-10,000, d 2-10 and both losses with 7 of them; NSAC_FULL_PARITY=1 runs all 20 cases.
 DEFAULT_CASES = [
     (0, 500, 2, "squared"),
-    (0, 1000, 4, "squared"), (1, 1000, 4, "squared"), (2, 1000, 4, "squared"), (3, 1000, 4, "squared"),
+    (1, 1000, 4, "squared"), (2, 1000, 4, "squared"), (3, 1000, 4, "squared"),
     (0, 1000, 4, "logistic"), (1, 1000, 4, "logistic"), (2, 1000, 4, "logistic"),
     (0, 2000, 6, "logistic"), (2, 2000, 6, "logistic"),
     (0, 5000, 8, "squared"), (1, 5000, 8, "squared"),
