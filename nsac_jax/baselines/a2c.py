@@ -37,9 +37,9 @@ import optax
 from flax import struct
 
 from nsac_jax import advantages as adv_lib
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, make_train_fn,
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, make_train_fn,
                                        obs_input)
-from nsac_jax.configbase import check_bool, check_float, check_hidden
+from nsac_jax.configbase import build_trainer, check_bool, check_float, check_hidden
 from nsac_jax.critic import MLP
 from nsac_jax.normalize import RunningStats, identity, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, Transition, collect, recent_return, reset_runner

@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from nsac_jax.configbase import ConfigBase, build_trainer, check_bool, check_env, check_int  # noqa: F401 (build_trainer re-exported)
+from nsac_jax.configbase import ConfigBase, check_bool, check_env, check_int
 from nsac_jax.critic import MLP
 from nsac_jax.normalize import RunningStats, inputs_of
 

@@ -38,9 +38,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, linear_schedule,
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, linear_schedule,
                                        make_train_fn, obs_input)
-from nsac_jax.configbase import check_float, check_hidden, check_int
+from nsac_jax.configbase import build_trainer, check_float, check_hidden, check_int
 from nsac_jax.critic import MLP
 from nsac_jax.normalize import RunningStats, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner

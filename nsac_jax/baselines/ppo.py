@@ -40,9 +40,9 @@ from flax import struct
 
 from nsac_jax import advantages as adv_lib
 from nsac_jax.baselines.a2c import mlp_policy
-from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, build_trainer, linear_schedule,
+from nsac_jax.baselines.common import (BaselineTrainer, NeuralConfig, all_finite, linear_schedule,
                                        make_train_fn, obs_input)
-from nsac_jax.configbase import check_bool, check_choice, check_float, check_hidden, check_int
+from nsac_jax.configbase import build_trainer, check_bool, check_choice, check_float, check_hidden, check_int
 from nsac_jax.critic import fit_minibatches
 from nsac_jax.normalize import RunningStats, init_stats, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner

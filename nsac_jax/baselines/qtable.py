@@ -47,8 +47,8 @@ from flax import struct
 
 import envs
 
-from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, build_trainer, linear_schedule, make_train_fn
-from nsac_jax.configbase import check_choice, check_float, check_int
+from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, linear_schedule, make_train_fn
+from nsac_jax.configbase import build_trainer, check_choice, check_float, check_int
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
 
 FORMAT = "nsac-qtable/1"
