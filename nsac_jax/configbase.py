@@ -1,5 +1,6 @@
 """What every learner's config shares: eager field checks with one message style, and
-``to_dict``/``from_dict`` for TOML/JSON round trips.
+``to_dict``/``from_dict`` for TOML/JSON round trips; and the trainer base every learner builds
+from its config (:class:`EnvTrainer`, :func:`build_trainer`).
 
 A config is a frozen dataclass deriving from :class:`ConfigBase`. ``from_dict`` checks each
 value against the field's annotation (``bool``, ``int``, ``float``, ``str``, ``tuple[...]``, each
@@ -107,6 +108,25 @@ class ConfigBase:
                 raise ValueError(f"config: unknown key {key!r}; known keys: {', '.join(fields)}")
             kwargs[key] = coerce_field(key, _base_type(hints[key]), value)
         return cls(**kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvTrainer:
+    """What every learner's trainer holds (built by :func:`build_trainer`): its validated config,
+    the env and env params it trains on, and that env's ``envs.EnvSpec``."""
+
+    config: Any
+    env: Any
+    env_params: Any
+    spec: Any
+
+    @property
+    def obs_dim(self) -> int:
+        return self.spec.obs_dim
+
+    @property
+    def num_actions(self) -> int:
+        return self.spec.num_actions
 
 
 def build_trainer(trainer_cls, config_cls, config):

@@ -20,11 +20,10 @@ import numpy as np
 import optax
 from flax import struct
 
-import envs
 from nsac_jax import advantages as adv_lib
 from nsac_jax import boosting, propositions
 from nsac_jax.config import NSACConfig
-from nsac_jax.configbase import build_trainer
+from nsac_jax.configbase import EnvTrainer, build_trainer
 from nsac_jax.critic import MLP, fit_minibatches, value_loss
 from nsac_jax.normalize import RunningStats, init_stats, normalize, update_stats
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
@@ -70,21 +69,8 @@ class TrainResult:
 
 
 @dataclasses.dataclass(frozen=True)
-class Trainer:
-    """The pieces of a training run for one config; every method is a pure, jittable function."""
-
-    config: NSACConfig
-    env: Any
-    env_params: Any
-    spec: envs.EnvSpec  # of config.env
-
-    @property
-    def obs_dim(self) -> int:
-        return self.spec.obs_dim
-
-    @property
-    def num_actions(self) -> int:
-        return self.spec.num_actions
+class Trainer(EnvTrainer):
+    """The pieces of a training run for one ``NSACConfig``; every method is a pure, jittable function."""
 
     @property
     def critic(self) -> MLP:

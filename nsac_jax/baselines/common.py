@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from nsac_jax.configbase import ConfigBase, check_bool, check_env, check_int
+from nsac_jax.configbase import ConfigBase, EnvTrainer, check_bool, check_env, check_int
 from nsac_jax.critic import MLP
 from nsac_jax.normalize import RunningStats, inputs_of
 
@@ -84,21 +84,8 @@ def obs_input(config: NeuralConfig, stats: RunningStats):
 
 
 @dataclasses.dataclass(frozen=True)
-class BaselineTrainer:
+class BaselineTrainer(EnvTrainer):
     """Skeleton of a baseline trainer: subclasses define ``init``, ``update`` and ``greedy``."""
-
-    config: Any
-    env: Any
-    env_params: Any
-    spec: Any  # envs.EnvSpec of config.env
-
-    @property
-    def obs_dim(self) -> int:
-        return self.spec.obs_dim
-
-    @property
-    def num_actions(self) -> int:
-        return self.spec.num_actions
 
     def run(self, state, num_updates: int):
         """``num_updates`` updates in one scan. -> (state, metrics with [num_updates] leaves)."""
