@@ -132,8 +132,7 @@ def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float 
     result = {"return_mean": float(returns.mean()), "return_per_seed": [float(r) for r in returns],
               "years_per_seed": years, "seeds": seeds, "wall_seconds": time.perf_counter() - start}
     if algo == "nsac":
-        spec = envs.spec(env_id)
-        result["policies"] = [outcome.trainer.policy_json(jax.tree.map(lambda x: x[i], outcome.state), spec)
+        result["policies"] = [outcome.trainer.policy_json(jax.tree.map(lambda x: x[i], outcome.state))
                               for i in range(seeds)]
     return result
 

@@ -2,9 +2,9 @@
 
 A trainer offers ``init(key) -> state``, ``run(state, num_updates) -> (state, metrics)`` (one
 ``lax.scan``; metrics hold at least ``env_steps`` and ``return_mean`` per update),
-``greedy(state, obs [M, d]) -> actions [M]`` and ``policy_json(state, spec) -> dict | None``
+``greedy(state, obs [M, d]) -> actions [M]`` and ``policy_json(state) -> dict | None``
 (a policy file for one seed's state, or None where the learner has no file format), plus the
-fields ``config``, ``env``, ``env_params``. Every trainer method is a pure function to ``jit``
+fields of ``configbase.EnvTrainer`` (``config``, ``env``, ``env_params``, ``spec``). Every trainer method is a pure function to ``jit``
 and ``vmap`` over seeds.
 """
 

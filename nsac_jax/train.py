@@ -180,11 +180,11 @@ class Trainer(EnvTrainer):
         """Greedy actions of the trained policy: obs [M, d] -> [M]."""
         return greedy_actions(state.ensemble, obs)
 
-    def policy_json(self, state: TrainState, spec) -> dict:
+    def policy_json(self, state: TrainState) -> dict:
         """The ``nsac-policy/1`` file of one seed's state."""
         from nsac_jax.policy import RulePolicy
 
-        return RulePolicy.from_ensemble(state.ensemble, spec).to_dict()
+        return RulePolicy.from_ensemble(state.ensemble, self.spec).to_dict()
 
     def result(self, state: TrainState, metrics) -> TrainResult:
         return TrainResult(state.ensemble, state.critic_params, state, metrics)

@@ -356,7 +356,6 @@ def cmd_train(args) -> None:
         if main:
             write_json_atomic(out / "config.json", {**run, **config.to_dict()})
     seeds = run["seeds"]
-    spec = envs.spec(config.env)
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -372,7 +371,7 @@ def cmd_train(args) -> None:
     complexity = []
     own = set(outcome.plan.local_seeds() if distributed else range(seeds))  # each host writes its own seeds
     for i in range(seeds):
-        policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state), spec)
+        policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))
         if policy is not None:
             if i in own:
                 write_json_atomic(out / f"policy_seed{i}.json", policy)

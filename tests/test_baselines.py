@@ -67,7 +67,7 @@ def test_qtable_learns_blackjack_natively_and_its_file_round_trips():
     params = envs.make("Blackjack-v1")[1]
     value = blackjack.policy_value(params, hit)
     assert value > -0.12, value
-    doc = json.loads(json.dumps(trainer.policy_json(state, envs.spec("Blackjack-v1"))))
+    doc = json.loads(json.dumps(trainer.policy_json(state)))
     assert doc["format"] == "nsac-qtable/1"
     policy = qtable.QTablePolicy.from_dict(doc)
     obs = np.asarray(grid[grid[:, 0] >= 4], np.float32)

@@ -101,7 +101,7 @@ class BaselineTrainer(EnvTrainer):
         """Value network of the actor-critic baselines: obs [N, d] -> [N]."""
         return MLP(self.config.hidden)
 
-    def policy_json(self, state, spec) -> dict | None:
+    def policy_json(self, state) -> dict | None:
         """Neural baselines have no policy file format."""
         return None
 

@@ -45,8 +45,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-import envs
-
 from nsac_jax.baselines.common import BaselineConfig, BaselineTrainer, all_finite, linear_schedule, make_train_fn
 from nsac_jax.configbase import build_trainer, check_choice, check_float, check_int
 from nsac_jax.rollout import EnvRunner, collect, recent_return, reset_runner
@@ -132,7 +130,7 @@ class QTableConfig(BaselineConfig):
 # Encoding (shared by the trainer, in jnp, and QTablePolicy, in numpy: the same float32/uint32 ops).
 
 
-def make_encoding(config: QTableConfig, env, env_params) -> dict[str, Any]:
+def make_encoding(config: QTableConfig, env, env_params, spec) -> dict[str, Any]:
     """The ``encoding`` object of the policy file for this config and env."""
     space = env.observation_space(env_params)
     low = np.broadcast_to(np.asarray(space.low, np.float64), space.shape).reshape(-1)
@@ -140,7 +138,7 @@ def make_encoding(config: QTableConfig, env, env_params) -> dict[str, Any]:
     if config.env in BOUNDS:
         low, high = np.asarray(BOUNDS[config.env][0], np.float64), np.asarray(BOUNDS[config.env][1], np.float64)
     elif config.env.startswith("HVAC-"):
-        names = envs.spec(config.env).feature_names
+        names = spec.feature_names
         pairs = [next(b for k, b in HVAC_FEATURE_BOUNDS.items() if n == k or n.endswith("_" + k)) for n in names]
         low, high = np.asarray(pairs, np.float64).T
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
@@ -248,14 +246,14 @@ class QTableTrainer(BaselineTrainer):
     def greedy(self, state: QTableState, obs: jax.Array) -> jax.Array:
         return jnp.argmax(state.q[self.index(obs)], axis=-1).astype(jnp.int32)
 
-    def policy_json(self, state: QTableState, spec) -> dict:
+    def policy_json(self, state: QTableState) -> dict:
         """The ``nsac-qtable/1`` file of one seed's state (visited rows only)."""
         from nsac_jax import __version__
 
         q, visits = np.asarray(state.q), np.asarray(state.visits)
         rows = np.flatnonzero(visits.sum(axis=1) > 0)
-        return {"format": FORMAT, "env": self.config.env, "feature_names": list(spec.feature_names),
-                "action_names": list(spec.action_names), "encoding": self.encoding,
+        return {"format": FORMAT, "env": self.config.env, "feature_names": list(self.spec.feature_names),
+                "action_names": list(self.spec.action_names), "encoding": self.encoding,
                 "rows": {str(int(i)): [float(v) for v in q[i]] for i in rows},
                 "producer": f"nsac_jax {__version__}"}
 
@@ -296,7 +294,7 @@ class QTablePolicy:
 
 def make_trainer(config: QTableConfig) -> QTableTrainer:
     base = build_trainer(QTableTrainer, QTableConfig, config)
-    return dataclasses.replace(base, encoding=make_encoding(config, base.env, base.env_params))
+    return dataclasses.replace(base, encoding=make_encoding(config, base.env, base.env_params, base.spec))
 
 
 def make_train(config: QTableConfig):
