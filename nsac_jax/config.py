@@ -113,7 +113,7 @@ class NSACConfig(ConfigBase):
     def _check_actor_exclude(self, spec) -> None:
         names = self.actor_exclude
         if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names) or len(set(names)) < len(names):
-            raise ValueError(f"actor_exclude: expected a list of distinct feature names, got {names!r}")
+            raise ValueError(f"actor_exclude: expected a tuple of distinct feature names (a list in TOML), got {names!r}")
         if spec is None:
             return
         unknown = [n for n in names if n not in spec.feature_names]

@@ -119,6 +119,8 @@ def test_actor_exclude_validation():
         make_trainer(NSACConfig(actor_exclude=envs.spec("CartPole-v1").feature_names))
     with pytest.raises(ValueError, match="actor_exclude.*distinct"):
         make_trainer(NSACConfig(actor_exclude=("pole_angle", "pole_angle")))
+    with pytest.raises(ValueError, match="actor_exclude: expected a tuple"):
+        make_trainer(NSACConfig(actor_exclude=["pole_angle"]))
     assert NSACConfig.from_dict({"actor_exclude": ["pole_angle"]}).actor_exclude == ("pole_angle",)
 
 
