@@ -28,6 +28,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 @pytest.mark.parametrize("algo,env_id,steps,toml,threshold", CASES, ids=[c[0] for c in CASES])
 def test_baseline_learns_via_cli_and_writes_the_outputs(algo, env_id, steps, toml, threshold, tmp_path, capsys,
                                                         monkeypatch):

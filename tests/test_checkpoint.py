@@ -56,6 +56,7 @@ def test_resume_refuses_a_different_config(full_run):
     assert main(["train", "--resume", str(full_run), "--rules", "5"]) == 2
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_sigint_checkpoints_and_resume_matches_uninterrupted(tmp_path):
     long_args = [a if a != "4096" else "400000" for a in ARGS]
     long_args[long_args.index("--checkpoint-every") + 1] = "0"

@@ -25,6 +25,10 @@ def test_train_writes_every_contract_file(tmp_path, tiny_flags):
                 "final_return_mean", "final_return_std", "final_return_per_seed", "complexity", "jax_version", "devices"):
         assert key in summary, key
     assert summary["algo"] == "nsac" and summary["seeds"] == 2 and len(summary["final_return_per_seed"]) == 2
+    per_seed = summary["final_return_stochastic_per_seed"]   # the sampled policy's evaluation too
+    assert len(per_seed) == 2 and all(r >= 8 for r in per_seed)   # CartPole: at least 8 steps per episode
+    assert summary["final_return_stochastic_mean"] == pytest.approx(np.mean(per_seed))
+    assert summary["final_return_stochastic_std"] == pytest.approx(np.std(per_seed))
     assert set(summary["complexity"]) >= {"rules", "conditions", "parameters"}
     rows = list(csv.DictReader((out / "curves.csv").read_text().splitlines()))
     assert list(rows[0])[:4] == ["seed", "update", "env_steps", "return_mean"] and len(rows) == 2 * (2048 // 128)

@@ -41,7 +41,7 @@ def test_critic_sees_the_cyclic_encoding_and_the_option_is_checked(tiny):
     state = trainer.init(jax.random.key(0))
     first_layer = jax.tree.leaves(state.critic_params)[1]   # Dense_0 kernel [d + 6, 64]
     assert first_layer.shape[0] == trainer.obs_dim + 6
-    state, metrics = trainer.update(state)
+    state, metrics = jax.jit(trainer.update)(state)
     assert bool(metrics["finite"])
     with pytest.raises(ValueError, match="critic_cyclic_time: CartPole-v1 has none"):
         NSACConfig(env="CartPole-v1", critic_cyclic_time=True).validate(envs.spec("CartPole-v1"))

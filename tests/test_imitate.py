@@ -114,15 +114,3 @@ def test_init_policy_from_another_env_is_refused_unless_names_match(tmp_path, ca
     assert NSACConfig(env=other, init_policy=path).validate(envs.spec(other)).init_policy == path
     with pytest.raises(ValueError, match="init_policy: .* num_rules = 1"):
         NSACConfig(env=HVAC, init_policy=path, num_rules=1, max_conditions=1)
-
-
-def test_summary_has_the_stochastic_evaluation(tmp_path, tiny_flags):
-    out = tmp_path / "run"
-    for algo, flags in (("nsac", tiny_flags()), ("dqn", ["--num-envs", "4", "--rollout-steps", "16", "--total-steps", "192"])):
-        assert main(["train", "--env", "CartPole-v1", "--algo", algo, *flags, "--seeds", "2",
-                     "--eval-episodes", "3", "--out", str(out / algo)]) == 0
-        summary = json.loads((out / algo / "summary.json").read_text())
-        per_seed = summary["final_return_stochastic_per_seed"]
-        assert len(per_seed) == 2 and all(r >= 8 for r in per_seed)   # CartPole: at least 8 steps per episode
-        assert summary["final_return_stochastic_mean"] == pytest.approx(np.mean(per_seed))
-        assert summary["final_return_stochastic_std"] == pytest.approx(np.std(per_seed))

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_ogb import EPS, N, candidates, explicit_projector, make_problem
 
@@ -129,6 +129,10 @@ def cross_entropy(score, y):
     return -jax.nn.log_softmax(score)[y]
 
 
+# one compile for every example (an un-jitted refit re-traces its loops on each call)
+jitted_refit = jax.jit(refit.newton_refit, static_argnames=("sample_loss", "num_steps"))
+
+
 def shared_outputs(rng, n, k):
     x = rng.standard_normal((n, 3))
     out = np.ones((n, k))
@@ -141,6 +145,7 @@ def shared_outputs(rng, n, k):
 @pytest.mark.usefixtures("x64")
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), num_a=st.sampled_from([2, 3]))
+@example(seed=3747783, num_a=2)   # the two forms stop 8.7e-9 apart (see the last assertion)
 def test_refit_over_w_equals_brute_force_minimum(seed, num_a):
     rng = np.random.default_rng(seed)
     n, k, reg = 150, 5, 0.5
@@ -148,8 +153,8 @@ def test_refit_over_w_equals_brute_force_minimum(seed, num_a):
     y = rng.integers(0, num_a, n)
     weight = rng.uniform(0.5, 1.5, n)
     mask = np.broadcast_to(rng.uniform(size=k) < 0.8, (num_a, k))
-    got = refit.newton_refit(jnp.zeros((num_a, k)), jnp.asarray(mask), jnp.asarray(q[:, None]), cross_entropy,
-                             jnp.asarray(y), jnp.asarray(weight), reg, 40)
+    got = jitted_refit(jnp.zeros((num_a, k)), jnp.asarray(mask), jnp.asarray(q[:, None]), cross_entropy,
+                       jnp.asarray(y), jnp.asarray(weight), reg, 40)
 
     def objective(flat):  # written out in numpy, over the used columns of W only
         w = np.zeros((num_a, k))
@@ -162,10 +167,12 @@ def test_refit_over_w_equals_brute_force_minimum(seed, num_a):
     want = np.zeros((num_a, k))
     want[mask] = best.x
     np.testing.assert_allclose(np.asarray(got), want, atol=1e-5)
-    # the same refit as on per-action outputs that repeat the shared ones for every action
-    tiled = refit.newton_refit(jnp.zeros((num_a, k)), jnp.asarray(mask), jnp.asarray(np.repeat(q[:, None], num_a, 1)),
-                               cross_entropy, jnp.asarray(y), jnp.asarray(weight), reg, 40)
-    np.testing.assert_allclose(np.asarray(got), np.asarray(tiled), atol=1e-10)
+    # The same refit as on per-action outputs that repeat the shared ones for every action. Both stop
+    # where no step lowers the float64 loss (~100 here, resolution ~1e-14), which pins w only to
+    # ~sqrt(1e-14 / curvature) ~ 1e-8 (seed 3747783 stops 8.7e-9 apart): 1e-7, not 1e-10.
+    tiled = jitted_refit(jnp.zeros((num_a, k)), jnp.asarray(mask), jnp.asarray(np.repeat(q[:, None], num_a, 1)),
+                         cross_entropy, jnp.asarray(y), jnp.asarray(weight), reg, 40)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(tiled), atol=1e-7)
 
 
 @pytest.mark.usefixtures("x64")

@@ -221,6 +221,7 @@ def test_setup_rejects_old_python(tmp_path):
         sinergym_setup.setup_worker_env(str(tmp_path / "nope"), venv=tmp_path / "v")
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_training_on_a_bridge_env_runs_seeds_one_after_another(tmp_path):
     """``nsac train`` on a ``sinergym:`` env (here the stand-in worker, registered under a
     ``sinergym:`` id): a SequentialPlan, seeds one after another, a policy per seed."""
@@ -289,6 +290,7 @@ def test_training_restarts_a_killed_worker_and_counts_it_for_its_seed(tmp_path):
         env.close()
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_cli_stops_past_the_restart_limit_with_a_checkpoint_and_resumes(tmp_path, capfd):
     from nsac_jax.cli import main
 

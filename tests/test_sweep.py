@@ -35,6 +35,7 @@ def test_bad_grids_are_refused_naming_the_field(grid, match, tiny):
         run_sweep(NSACConfig(env="CartPole-v1", **tiny(6)), grid, 1, eval_episodes=0, log=lambda m: None)
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_traced_hyperparameters_compute_what_the_static_config_computes(tiny):
     point = {"gamma": 0.95, "kl_coef": 2.0, "entropy_coef": 0.02, "critic_lr": 1e-3, "actor_reg": 0.01}
     static = make_trainer(NSACConfig(env="CartPole-v1", **tiny(6), **point))
@@ -57,6 +58,7 @@ def test_traced_hyperparameters_compute_what_the_static_config_computes(tiny):
     np.testing.assert_allclose(np.asarray(a[1]["return_mean"]), np.asarray(b[1]["return_mean"]), equal_nan=True)
 
 
+@pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_sweep_script_rows_and_curves_match_separate_runs_of_each_point(tmp_path, capsys, tiny):
     from benchmarks import sweep as script
     grid = tmp_path / "grid.toml"

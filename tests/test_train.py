@@ -24,7 +24,13 @@ def test_same_key_same_result_bit_for_bit(tiny):
                                       np.asarray(jax.random.key_data(y) if jnp.issubdtype(y.dtype, jax.dtypes.prng_key) else y))
 
 
-@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "Blackjack-v1", "Postman-v0", "HVAC-1Zone-v0"])
+# CartPole and HVAC (the largest observation) by default; the other envs in the slow group
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", pytest.param("MountainCar-v0", marks=SLOW),
+                                    pytest.param("Acrobot-v1", marks=SLOW), pytest.param("Blackjack-v1", marks=SLOW),
+                                    pytest.param("Postman-v0", marks=SLOW), "HVAC-1Zone-v0"])
 def test_shapes_and_finite_on_builtin_envs(env_id, tiny):
     config = NSACConfig(env=env_id, **tiny(3, **FAST))
     result = jax.jit(make_train(config))(jax.random.key(0))
