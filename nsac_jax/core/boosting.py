@@ -6,7 +6,8 @@ ensemble it picks a slot (the first free one; once full, the used rule with the 
 loss at the reduced ensemble, inserts it and refits all weights fully correctively. While the
 ensemble still has free slots the result is kept; once full (rule replacement, Shalev-Shwartz et
 al. 2010) it is kept only if the regularised loss is below that of the previous ensemble refit
-on the same batch, which is returned otherwise. No value-dependent Python branching: the step is
+on the same batch (and, where the caller gives one, meets its ``replacement_allowed`` condition),
+the previous ensemble being returned otherwise. No value-dependent Python branching: the step is
 jittable and vmappable.
 
 **Shared rule basis** (``SearchConfig.shared``): one set of ``K`` rules serves every action,
@@ -158,8 +159,13 @@ class StepInfo:
     score: jax.Array
 
 
-def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig) -> tuple[RuleEnsemble, StepInfo]:
-    """Add (or, once full, replace) one rule per action and refit; see the module docstring."""
+def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig,
+               replacement_allowed=None) -> tuple[RuleEnsemble, StepInfo]:
+    """Add (or, once full, replace) one rule per action and refit; see the module docstring.
+
+    ``replacement_allowed``: optional ``RuleEnsemble -> bool []``, a further condition a replacement
+    must meet to be kept (the NSAC actor's bound on the KL to the rollout policy); growth into
+    free slots is always kept."""
     actions = jnp.arange(ensemble.num_actions)
     slots, full = select_slots(ensemble, cfg.shared)
 
@@ -183,7 +189,10 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared)
     replacing = jnp.any(full)
     allowed = cfg.replacement | ~replacing
-    accepted = allowed & ((~replacing) | (grown_loss < previous_loss))
+    better = grown_loss < previous_loss
+    if replacement_allowed is not None:
+        better = better & replacement_allowed(grown)
+    accepted = allowed & ((~replacing) | better)
     result = jax.tree.map(lambda g, p: jnp.where(accepted, g, p), grown, previous)
     info = StepInfo(jnp.where(accepted, grown_loss, previous_loss), full, accepted, conj.score)
     return result, info

@@ -60,6 +60,9 @@ class NSACConfig(ConfigBase):
     ``kl_target > 0`` adapts the KL coefficient per seed as PPO's adaptive-KL variant
     (``kl_coef`` is its start, :mod:`nsac_jax.learning.adaptive`): doubled after an update whose KL
     to the rollout policy exceeds 1.5 x ``kl_target``, halved after one below ``kl_target`` / 1.5.
+    ``max_kl > 0`` bounds rule replacement as TRPO bounds a step: a replacement is kept only if the
+    batch's mean KL(rollout policy || new policy) is at most ``max_kl`` (besides lowering the loss),
+    so one swapped rule cannot undo a good policy; growth into free slots and refits are not bounded.
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
@@ -100,6 +103,7 @@ class NSACConfig(ConfigBase):
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
     kl_target: float = 0.0
+    max_kl: float = 0.0
     init_policy: str = ""
     stagger_envs: bool | None = None
     critic_cyclic_time: bool = False
@@ -131,7 +135,7 @@ class NSACConfig(ConfigBase):
             check_float(name, getattr(self, name), 0.0, math.inf, low_open=True)
         check_int("count_buckets", self.count_buckets, 1, 2**26)
         check_float("count_bin", self.count_bin, 0.0, math.inf, low_open=True)
-        for name in ("actor_reg", "kl_coef", "entropy_coef", "kl_target", "count_bonus"):
+        for name in ("actor_reg", "kl_coef", "entropy_coef", "kl_target", "max_kl", "count_bonus"):
             check_float(name, getattr(self, name), 0.0, math.inf)
         check_choice("advantage", self.advantage, ADVANTAGES)
         check_choice("search", self.search, tuple(SEARCHES))

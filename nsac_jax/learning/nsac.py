@@ -53,6 +53,15 @@ def rules_changed(old: RuleEnsemble, new: RuleEnsemble) -> jax.Array:
     return (old.rule_mask != new.rule_mask) | (new.rule_mask & conditions_differ)
 
 
+def batch_kl(batch: boosting.Batch, ensemble: RuleEnsemble) -> jax.Array:
+    """[] mean over the boosting batch's states of KL(rollout policy || ``ensemble``'s policy),
+    over legal actions (the batch's targets hold the rollout log-probs [n, A] and masks [n, A])."""
+    _, _, old_logp, mask = batch.targets
+    new_logp = log_probs(ensemble, batch.x, mask)
+    return jnp.mean(jnp.sum(jnp.exp(old_logp) * (zero_where_illegal(old_logp, mask)
+                                                 - zero_where_illegal(new_logp, mask)), axis=-1))
+
+
 def policy_gradient_loss(kl_coef: float, entropy_coef: float):
     """Per-sample actor loss on the scores ``F [A]``; target = (action, advantage,
     old_log_probs [A], mask [A] bool). Illegal actions have logit ``-inf``: they are outside the
@@ -224,11 +233,9 @@ class Trainer(Learner):
         runner, traj, env_reward, state = self.rollout(rollout_key, state)
         adv, state, critic_loss = self.critic_update(critic_key, state, traj)
         batch = self.actor_batch(traj, adv)
-        ensemble, info = boosting.boost_step(state.ensemble, batch, self.actor_loss(state), self.search)
-        n, x, (_, _, old_logp, mask) = c.steps_per_update, batch.x, batch.targets
-        probs = jnp.exp(old_logp)
-        kl = jnp.mean(jnp.sum(probs * (zero_where_illegal(old_logp, mask)
-                                       - zero_where_illegal(log_probs(ensemble, x, mask), mask)), axis=-1))
+        bounded = (lambda grown: batch_kl(batch, grown) <= c.max_kl) if c.max_kl > 0 else None
+        ensemble, info = boosting.boost_step(state.ensemble, batch, self.actor_loss(state), self.search, bounded)
+        n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble), batch.targets
         metrics = {
             "env_steps": (state.update + 1) * n + c.warm_start_updates * n,
             "return_mean": recent_return(runner),
