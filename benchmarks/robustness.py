@@ -50,6 +50,12 @@ VARIANTS: dict[str, dict] = {
     # velocity cells); 0.5 / sqrt(n) against the -1 step reward. Measured here, then made
     # MountainCar's preset: its "baseline" cells in the store predate that (their config says so)
     "count_bonus": {"count_bonus": 0.5, "count_bin": 0.01},
+    # a replacement is kept only if the batch's KL to the rollout policy is at most 0.01 (TRPO's
+    # usual step bound): one swapped rule cannot undo a good policy. Measured here, then made
+    # CartPole's preset: its "baseline" cells in the store predate that (their config says so)
+    "max_kl": {"max_kl": 0.01},
+    # the same bound looser: CartPole's one collapse (seed 102) followed a replacement of KL 0.042
+    "max_kl_0.03": {"max_kl": 0.03},
 }
 BATCHES = (0, 100)
 SEEDS = 10

@@ -66,7 +66,8 @@ class NSACConfig(ConfigBase):
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
-                                          "entropy_coef": 0.0, "count_bonus": 0.0, "count_bin": 1.0, "stagger_envs": False}
+                                          "entropy_coef": 0.0, "count_bonus": 0.0, "count_bin": 1.0, "stagger_envs": False,
+                                          "max_kl": 0.0}
     ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = PRESETS
 
     env: str = "CartPole-v1"
@@ -103,7 +104,7 @@ class NSACConfig(ConfigBase):
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
     kl_target: float = 0.0
-    max_kl: float = 0.0
+    max_kl: float | None = None
     init_policy: str = ""
     stagger_envs: bool | None = None
     critic_cyclic_time: bool = False
