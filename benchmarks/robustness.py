@@ -17,7 +17,7 @@ Blackjack-v1 every seed within 0.01 of the optimum; no Table 1 mean worse (HVAC:
 so a mechanism is measured on the same batches. Results go to ``results/robustness.json`` (a
 resumable store: a cell with the same settings is not recomputed), ``robustness.md`` and the
 per-update diagnostics of every seed to ``results/robustness/<variant>/<env>/seed<B>/curves.csv``
-(``--diagnose`` summarises them per seed into ``robustness_diagnostics.md``). Run it with
+(``--diagnose`` summarises them per seed into ``robustness_diagnostics.md`` and trains nothing). Run it with
 ``PYTHONPATH=.`` from a worktree whose package is not the installed one.
 
     python benchmarks/robustness.py --envs MountainCar-v0 [--batches 0 100] [--variant baseline]
@@ -167,7 +167,8 @@ def main(argv=None) -> int:
                         help="a reduced budget for screening (cells labelled VARIANT@STEPS; default: the presets)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the markdown and picture, train nothing")
     parser.add_argument("--diagnose", nargs="+", metavar="CELL", default=[],
-                        help="print the per-seed diagnostics of cells VARIANT|ENV|BASE (from their curves.csv)")
+                        help="print the per-seed diagnostics of cells VARIANT|ENV|BASE (from their curves.csv); "
+                             "trains nothing")
     args = parser.parse_args(argv)
     unknown = [e for e in args.envs if e not in ENVS]
     if unknown or args.variant not in VARIANTS:
@@ -175,7 +176,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     store = Store(RESULTS / "robustness.json")
-    for env_id in [] if args.report_only else args.envs:
+    for env_id in [] if args.report_only or args.diagnose else args.envs:
         episodes = 5 if env_id.startswith("HVAC") else args.episodes
         config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id], **VARIANTS[args.variant])
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
