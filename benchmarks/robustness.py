@@ -56,6 +56,9 @@ VARIANTS: dict[str, dict] = {
     "max_kl": {"max_kl": 0.01},
     # the same bound looser: CartPole's one collapse (seed 102) followed a replacement of KL 0.042
     "max_kl_0.03": {"max_kl": 0.03},
+    # the bound on every step: refits and growth backtracked into KL <= 0.01 too (with it on,
+    # CartPole's largest per-update KLs, 0.10-0.56, came from refits)
+    "max_kl_refit": {"max_kl": 0.01, "max_kl_refit": True},
 }
 BATCHES = (0, 100)
 SEEDS = 10

@@ -1,6 +1,6 @@
 """The KL bound on rule replacement (``max_kl``): the batch KL against a pure-numpy reference, and
-in training every kept replacement within the bound, and a bound that never binds changing no
-decision."""
+in training every kept replacement within the bound (with ``max_kl_refit`` every update), and a
+bound that never binds changing no decision."""
 
 import functools
 
@@ -48,9 +48,9 @@ def test_batch_kl_matches_numpy_over_legal_actions(seed):
 
 
 @functools.cache
-def metrics_of(max_kl, updates=10):
+def metrics_of(max_kl, updates=10, refit=False):
     """Per-update metrics of one tiny CartPole run with this bound (each bound compiles once)."""
-    config = NSACConfig(env="CartPole-v1", max_kl=max_kl, **tiny_fields(updates, **FAST))
+    config = NSACConfig(env="CartPole-v1", max_kl=max_kl, max_kl_refit=refit, **tiny_fields(updates, **FAST))
     return jax.tree.map(np.asarray, jax.jit(make_train(config))(jax.random.key(3)).metrics)
 
 
@@ -61,6 +61,14 @@ def test_every_kept_replacement_is_within_the_bound():
     bound = float(np.median(kl_of_kept))   # a bound some kept replacements of the free run exceed
     bounded = metrics_of(bound)
     assert np.all(bounded["kl"][bounded["replacement_accepted"]] <= bound)
+
+
+def test_with_max_kl_refit_every_update_is_within_the_bound():
+    free = metrics_of(0.0)
+    bound = float(np.median(free["kl"]))   # half of the free run's updates exceed it
+    bounded = metrics_of(bound, refit=True)
+    assert np.all(bounded["kl"] <= bound * (1 + 1e-5))
+    assert np.any(bounded["kl"] > 0.5 * bound), "backtracking should not shrink every step to nothing"
 
 
 def test_a_bound_that_never_binds_changes_nothing():
@@ -74,3 +82,5 @@ def test_a_bound_that_never_binds_changes_nothing():
 def test_max_kl_is_validated():
     with pytest.raises(ValueError, match="max_kl"):
         NSACConfig(max_kl=-0.1)
+    with pytest.raises(ValueError, match="max_kl_refit: needs max_kl > 0"):
+        NSACConfig(env="Acrobot-v1", max_kl_refit=True)

@@ -62,7 +62,9 @@ class NSACConfig(ConfigBase):
     to the rollout policy exceeds 1.5 x ``kl_target``, halved after one below ``kl_target`` / 1.5.
     ``max_kl > 0`` bounds rule replacement as TRPO bounds a step: a replacement is kept only if the
     batch's mean KL(rollout policy || new policy) is at most ``max_kl`` (besides lowering the loss),
-    so one swapped rule cannot undo a good policy; growth into free slots and refits are not bounded.
+    so one swapped rule cannot undo a good policy; growth into free slots and refits are not bounded,
+    unless ``max_kl_refit``: then their weight step is backtracked (halved toward the rollout
+    policy's weights) until its batch KL is at most ``max_kl`` too.
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
@@ -105,6 +107,7 @@ class NSACConfig(ConfigBase):
     count_features: tuple[str, ...] = ()
     kl_target: float = 0.0
     max_kl: float | None = None
+    max_kl_refit: bool = False
     init_policy: str = ""
     stagger_envs: bool | None = None
     critic_cyclic_time: bool = False
@@ -142,7 +145,8 @@ class NSACConfig(ConfigBase):
         check_choice("search", self.search, tuple(SEARCHES))
         check_choice("rule_basis", self.rule_basis, RULE_BASES)
         check_hidden("critic_hidden", self.critic_hidden)
-        for name in ("normalize_advantages", "normalize_critic_obs", "replacement", "critic_cyclic_time", "stagger_envs"):
+        for name in ("normalize_advantages", "normalize_critic_obs", "replacement", "critic_cyclic_time", "stagger_envs",
+                     "max_kl_refit"):
             check_bool(name, getattr(self, name))
         check_env(self.env)
         check_action_mask(self.action_mask, spec)
@@ -157,6 +161,8 @@ class NSACConfig(ConfigBase):
                 f"critic_minibatches: expected at most num_envs * rollout_steps = "
                 f"{self.num_envs * self.rollout_steps}, got {self.critic_minibatches}"
             )
+        if self.max_kl_refit and not self.max_kl > 0:
+            raise ValueError(f"max_kl_refit: needs max_kl > 0 (the bound it backtracks into), got max_kl = {self.max_kl}")
         if self.warm_start_steps >= self.total_steps:
             raise ValueError(
                 f"warm_start_steps: expected fewer than total_steps = {self.total_steps}, got {self.warm_start_steps}"
