@@ -82,5 +82,5 @@ def test_a_bound_that_never_binds_changes_nothing():
 def test_max_kl_is_validated():
     with pytest.raises(ValueError, match="max_kl"):
         NSACConfig(max_kl=-0.1)
-    with pytest.raises(ValueError, match="max_kl_refit: needs max_kl > 0"):
-        NSACConfig(env="Acrobot-v1", max_kl_refit=True)
+    with pytest.raises(ValueError, match="max_kl_refit"):
+        NSACConfig(max_kl_refit="yes")

@@ -64,12 +64,12 @@ class NSACConfig(ConfigBase):
     batch's mean KL(rollout policy || new policy) is at most ``max_kl`` (besides lowering the loss),
     so one swapped rule cannot undo a good policy; growth into free slots and refits are not bounded,
     unless ``max_kl_refit``: then their weight step is backtracked (halved toward the rollout
-    policy's weights) until its batch KL is at most ``max_kl`` too.
+    policy's weights) until its batch KL is at most ``max_kl`` too (no effect while ``max_kl`` is 0).
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
                                           "entropy_coef": 0.0, "count_bonus": 0.0, "count_bin": 1.0, "stagger_envs": False,
-                                          "max_kl": 0.0}
+                                          "max_kl": 0.0, "max_kl_refit": False}
     ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = PRESETS
 
     env: str = "CartPole-v1"
@@ -107,7 +107,7 @@ class NSACConfig(ConfigBase):
     count_features: tuple[str, ...] = ()
     kl_target: float = 0.0
     max_kl: float | None = None
-    max_kl_refit: bool = False
+    max_kl_refit: bool | None = None
     init_policy: str = ""
     stagger_envs: bool | None = None
     critic_cyclic_time: bool = False
@@ -161,8 +161,6 @@ class NSACConfig(ConfigBase):
                 f"critic_minibatches: expected at most num_envs * rollout_steps = "
                 f"{self.num_envs * self.rollout_steps}, got {self.critic_minibatches}"
             )
-        if self.max_kl_refit and not self.max_kl > 0:
-            raise ValueError(f"max_kl_refit: needs max_kl > 0 (the bound it backtracks into), got max_kl = {self.max_kl}")
         if self.warm_start_steps >= self.total_steps:
             raise ValueError(
                 f"warm_start_steps: expected fewer than total_steps = {self.total_steps}, got {self.warm_start_steps}"

@@ -8,12 +8,14 @@ from __future__ import annotations
 from typing import Any
 
 PRESETS: dict[str, dict[str, Any]] = {
-    # A replacement is kept only if the batch KL to the rollout policy is <= 0.01 (max_kl): seed 102
+    # Every actor step stays within a batch KL of 0.01 to the rollout policy (max_kl: a replacement
+    # is kept only within it; max_kl_refit: refits and growth are backtracked into it): seed 102
     # fell from 500 to 289 after one replacement of KL 0.042. 10 seeds x 500k, greedy
-    # (benchmarks/robustness.py): seeds 100-109 497.34 (worst 473.4; without it 473.51, worst
-    # 289.1), seeds 0-9 500.00 either way. Not a general default: Acrobot's seeds 0-9 drop from
-    # -81.96 to -84.50 with it (MountainCar unchanged, -100.82 / -100.00).
-    "CartPole-v1": {"total_steps": 500_000, "max_kl": 0.01},
+    # (benchmarks/robustness.py): seeds 100-109 499.35 (worst 494.4; replacements bounded only:
+    # 497.34, worst 473.4; neither: 473.51, worst 289.1), seeds 0-9 499.98 (worst 499.8; 500.00
+    # without). Not a general default: Acrobot's seeds 0-9 drop from -81.96 to -84.50 with the
+    # replacement bound (MountainCar unchanged, -100.82 / -100.00).
+    "CartPole-v1": {"total_steps": 500_000, "max_kl": 0.01, "max_kl_refit": True},
     "Acrobot-v1": {"total_steps": 1_000_000},
     # Sparse reward: without normalised critic inputs (velocity is ~1/20 the scale of position)
     # and an entropy bonus the car never reaches the flag (-200). 10 seeds x 1M steps: gamma 0.99

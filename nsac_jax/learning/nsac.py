@@ -251,7 +251,7 @@ class Trainer(Learner):
         batch = self.actor_batch(traj, adv)
         bounded = (lambda grown: batch_kl(batch, grown) <= c.max_kl) if c.max_kl > 0 else None
         ensemble, info = boosting.boost_step(state.ensemble, batch, self.actor_loss(state), self.search, bounded)
-        if c.max_kl_refit:
+        if c.max_kl_refit and c.max_kl > 0:
             replaced = info.accepted & jnp.any(info.full)
             ensemble = jax.tree.map(lambda r, b: jnp.where(replaced, r, b), ensemble,
                                     backtrack_into_kl(batch, state.ensemble, ensemble, c.max_kl))
