@@ -14,7 +14,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (benchmarks/robustness.py): seeds 100-109 499.35 (worst 494.4; replacements bounded only:
     # 497.34, worst 473.4; neither: 473.51, worst 289.1), seeds 0-9 499.98 (worst 499.8; 500.00
     # without). Not a general default: Acrobot's seeds 0-9 drop from -81.96 to -84.50 with the
-    # replacement bound (MountainCar unchanged, -100.82 / -100.00).
+    # replacement bound, -83.86 with both (MountainCar unchanged by the first, -100.82 / -100.00).
     "CartPole-v1": {"total_steps": 500_000, "max_kl": 0.01, "max_kl_refit": True},
     "Acrobot-v1": {"total_steps": 1_000_000},
     # Sparse reward: without normalised critic inputs (velocity is ~1/20 the scale of position)
