@@ -38,8 +38,10 @@ def test_bad_grids_are_refused_naming_the_field(grid, match, tiny):
 @pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_traced_hyperparameters_compute_what_the_static_config_computes(tiny):
     point = {"gamma": 0.95, "kl_coef": 2.0, "entropy_coef": 0.02, "critic_lr": 1e-3, "actor_reg": 0.01}
-    static = make_trainer(NSACConfig(env="CartPole-v1", **tiny(6), **point))
-    traced = make_trainer(NSACConfig(env="CartPole-v1", **tiny(6)))
+    # CartPole's preset KL bound off: its accept/backtrack decisions compare a KL with a threshold,
+    # so the two programs' float differences (1e-6) could flip one, and that is not what is tested
+    static = make_trainer(NSACConfig(env="CartPole-v1", **tiny(6, max_kl=0.0), **point))
+    traced = make_trainer(NSACConfig(env="CartPole-v1", **tiny(6, max_kl=0.0)))
     keys = seed_keys(0, 2)
     hyper = {k: jnp.full(2, v, jnp.float32) for k, v in point.items()}
 
@@ -65,6 +67,7 @@ def test_sweep_script_rows_and_curves_match_separate_runs_of_each_point(tmp_path
     grid.write_text(
         'env = "CartPole-v1"\nseeds = 2\nseed = 3\neval_episodes = 2\n'
         "[config]\nnum_envs = 4\nrollout_steps = 16\ntotal_steps = 384\nnum_rules = 3\nmax_conditions = 2\n"
+        "max_kl = 0.0\n"   # CartPole's preset KL bound off: with it kl_coef 0.5 and 5 act alike at first
         "[grid]\nkl_coef = [0.5, 5.0]\nentropy_coef = [0.05]\n"
     )
     out = tmp_path / "out"
@@ -85,7 +88,7 @@ def test_sweep_script_rows_and_curves_match_separate_runs_of_each_point(tmp_path
     # runs instead of 2 reassociates float32 sums, which can flip a threshold choice from update
     # 3 on (test_traced_... checks equal batches in full); the first two updates' returns pin
     # the seed streams and which rows got which hyperparameters
-    config = NSACConfig(env="CartPole-v1", **tiny(6, kl_coef=5.0, entropy_coef=0.05))
+    config = NSACConfig(env="CartPole-v1", **tiny(6, kl_coef=5.0, entropy_coef=0.05, max_kl=0.0))
     alone = run_training(config, 2, 3, log=lambda m: None)
     np.testing.assert_allclose(curves[1, :, :2], np.asarray(alone.metrics["return_mean"])[:, :2], rtol=1e-5,
                                equal_nan=True)
