@@ -65,17 +65,17 @@ def batch_kl(batch: boosting.Batch, ensemble: RuleEnsemble) -> jax.Array:
 BACKTRACK_HALVINGS = 8
 
 
-def backtrack_into_kl(batch: boosting.Batch, old: RuleEnsemble, new: RuleEnsemble, max_kl: float) -> RuleEnsemble:
+def backtrack_into_kl(batch: boosting.Batch, old: RuleEnsemble, new: RuleEnsemble, max_kl: float) -> jax.Array:
     """TRPO's backtracking for a step that keeps the rules of ``old`` (a refit) or adds rules in
-    its free slots (growth): ``new`` with weights ``w_old + t (w_new - w_old)`` for the largest
-    ``t`` in 1, 1/2, ..., 2^-BACKTRACK_HALVINGS, 0 whose ``batch_kl`` is at most ``max_kl``
-    (``t = 0`` is the rollout policy itself, a free slot's old weight being 0). Weights [A, K]."""
+    its free slots (growth): the weights ``w_old + t (w_new - w_old)`` [A, K] of ``new``'s rules
+    for the largest ``t`` in 1, 1/2, ..., 2^-BACKTRACK_HALVINGS whose ``batch_kl`` is at most
+    ``max_kl``, else ``t = 0``: the rollout policy itself (a free slot's old weight being 0)."""
     steps = jnp.append(0.5 ** jnp.arange(BACKTRACK_HALVINGS + 1, dtype=new.weights.dtype), 0.0)
     w_old = jnp.where(old.rule_mask, old.weights, 0.0)
     weights = w_old + steps[:, None, None] * (new.weights - w_old)  # [T, A, K]
     kls = jax.vmap(lambda w: batch_kl(batch, new.replace(weights=w)))(weights)
-    largest = jnp.argmax(kls <= max_kl)   # t = 0 is within any bound up to float rounding
-    return new.replace(weights=jnp.where(jnp.any(kls <= max_kl), weights[largest], w_old))
+    within = (kls <= max_kl).at[-1].set(True)   # t = 0 always: its KL is 0 up to rounding
+    return weights[jnp.argmax(within)]
 
 
 def policy_gradient_loss(kl_coef: float, entropy_coef: float):
@@ -251,10 +251,12 @@ class Trainer(Learner):
         batch = self.actor_batch(traj, adv)
         bounded = (lambda grown: batch_kl(batch, grown) <= c.max_kl) if c.max_kl > 0 else None
         ensemble, info = boosting.boost_step(state.ensemble, batch, self.actor_loss(state), self.search, bounded)
-        if c.max_kl_refit and c.max_kl > 0:
+        if c.max_kl_refit and c.max_kl > 0:   # a kept replacement is within max_kl already
             replaced = info.accepted & jnp.any(info.full)
-            ensemble = jax.tree.map(lambda r, b: jnp.where(replaced, r, b), ensemble,
-                                    backtrack_into_kl(batch, state.ensemble, ensemble, c.max_kl))
+            backtracked = backtrack_into_kl(batch, state.ensemble, ensemble, c.max_kl)
+            ensemble = ensemble.replace(weights=jnp.where(replaced, ensemble.weights, backtracked))
+            info = info.replace(loss=boosting.ensemble_loss(ensemble, batch, self.actor_loss(state), self.search.reg,
+                                                            self.search.shared))
         n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble), batch.targets
         metrics = {
             "env_steps": (state.update + 1) * n + c.warm_start_updates * n,
