@@ -117,6 +117,11 @@ class Store:
         cell = self.data["cells"].get(key)
         return cell if cell is not None and cell.get("settings") == settings else None
 
+    def find(self, settings: dict) -> tuple[str, dict] | None:
+        """The first cell (key, record) whose settings equal ``settings``, whatever its key: another
+        benchmark's run of the very same training and evaluation (training is deterministic)."""
+        return next(((key, cell) for key, cell in self.data["cells"].items() if cell.get("settings") == settings), None)
+
     def put(self, key: str, settings: dict, record: dict) -> None:
         self._update(lambda data: data["cells"].__setitem__(key, {**record, "settings": settings}))
 

@@ -24,6 +24,9 @@ Writes ``benchmarks/results/table1.json`` and ``table1.md`` (``table1_quick.*`` 
 where one is known (Blackjack, Postman), the paper's own numbers (quoted; only those listed in
 /work/shared/REFERENCE.md are filled in), and each cell's wall time. A cell already in the JSON
 with the same settings (seeds, budget, episodes and the full resolved config) is not recomputed, so an interrupted run resumes where it stopped.
+An NSAC cell that ``benchmarks/robustness.py`` already ran with the same settings (its seeds
+0-9 batch, the same resolved config and episodes) is taken from ``robustness.json`` rather than
+trained again; the cell records ``reused_from``.
 
 ``--quick``: 2 seeds, 16k env steps (HVAC: 7-day episodes, 8k steps), 10 evaluation episodes,
 on CartPole-v1, Blackjack-v1 and HVAC-1Zone-v0 only: a smoke test of every learner and every
@@ -244,8 +247,15 @@ def main(argv=None) -> int:
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue
-            record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
-                              exact_blackjack=env_id == "Blackjack-v1")
+            same = None if args.quick or algo != "nsac" else Store(args.out / "robustness.json").find(
+                {"seeds": seeds, "base_seed": 0, "episodes": cell_episodes, "config": config.to_dict()})
+            if same:
+                record = {key_: value for key_, value in same[1].items() if key_ != "settings"}
+                record["reused_from"] = f"robustness.json|{same[0]}"
+                print(f"[{key}] the same run is robustness.json's {same[0]!r}: reused", flush=True)
+            else:
+                record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
+                                  exact_blackjack=env_id == "Blackjack-v1")
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
     store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])
