@@ -167,3 +167,52 @@ def test_normalize_centres_features_without_spread_and_scales_the_rest():
 def test_cli_rejects_flags_that_are_not_settings_of_the_algo(capsys):
     assert cli.main(["train", "--algo", "ppo", "--env", "CartPole-v1", "--rules", "4", "--out", "/tmp/unused"]) == 2
     assert "--rules" in capsys.readouterr().err
+
+
+def test_qtable_q_init_starts_every_entry_there_and_updates_match_a_python_replay():
+    """One update from ``q_init`` = 60 against Q-learning written out in Python: epsilon is 1 in
+    the first update, so the rollout does not depend on the table and can be replayed."""
+    from nsac_jax.baselines.common import epsilon_greedy
+    from nsac_jax.learning.rollout import collect
+
+    config = qtable.QTableConfig(env="Postman-Fixed-v0", total_steps=4096, q_init=60.0, num_envs=4, rollout_steps=8)
+    trainer = qtable.make_trainer(config)
+    state = trainer.init(jax.random.key(3))
+    assert float(state.q.min()) == float(state.q.max()) == 60.0
+    new_state, _ = jax.jit(trainer.update)(state)
+    _, rollout_key = jax.random.split(state.key)
+    _, traj = collect(rollout_key, trainer.env, trainer.env_params, state.runner,
+                      lambda k, obs, mask: epsilon_greedy(k, state.q[trainer.index(obs)], trainer.legal(mask), 1.0),
+                      config.rollout_steps)
+    s_all, s2_all = np.asarray(trainer.index(traj.obs)), np.asarray(trainer.index(traj.next_obs))
+    a_all, r_all, term_all = np.asarray(traj.action), np.asarray(traj.reward), np.asarray(traj.terminated)
+    q = {}  # (row, action) -> value; absent: q_init
+    for t in range(config.rollout_steps):
+        get = lambda s, a: q.get((s, a), 60.0)  # noqa: E731
+        tds: dict = {}
+        for e in range(config.num_envs):
+            s, a, s2 = int(s_all[t, e]), int(a_all[t, e]), int(s2_all[t, e])
+            bootstrap = 0.0 if term_all[t, e] else max(get(s2, b) for b in range(6))
+            tds.setdefault((s, a), []).append(float(r_all[t, e]) + config.gamma * bootstrap - get(s, a))
+        for sa, values in tds.items():
+            q[sa] = get(*sa) + config.lr * sum(values) / len(values)
+    learned = np.asarray(new_state.q)
+    for (s, a), value in q.items():
+        np.testing.assert_allclose(learned[s, a], value, rtol=1e-5)
+    touched = np.zeros(learned.shape, bool)
+    touched[tuple(np.array(list(q)).T)] = True
+    assert np.all(learned[~touched] == 60.0)
+    # the file keeps q_init for the rows it leaves out; it acts like the trainer
+    doc = json.loads(json.dumps(trainer.policy_json(new_state)))
+    assert doc["q_init"] == 60.0
+    policy = qtable.QTablePolicy.from_dict(doc)
+    unvisited = np.zeros((1, 17), np.float32)  # row 0, col 0, every letter waiting at offset 0
+    assert str(int(qtable.state_index(doc["encoding"], unvisited, xp=np)[0])) not in doc["rows"]
+    np.testing.assert_array_equal(policy.q_values(unvisited), np.full((1, 6), 60.0, np.float32))
+    obs = np.asarray(traj.obs).reshape(-1, 17)
+    np.testing.assert_array_equal(policy.act(obs), np.asarray(trainer.greedy(new_state, jnp.asarray(obs))))
+    assert "q_init" not in qtable.make_trainer(qtable.QTableConfig(env="Postman-Fixed-v0")).policy_json(state)
+    with pytest.raises(ValueError, match="^q_init: "):
+        qtable.QTableConfig(q_init=float("inf"))
+    with pytest.raises(ValueError, match="q_init"):
+        qtable.QTablePolicy.from_dict({**doc, "q_init": "high"})

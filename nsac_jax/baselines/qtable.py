@@ -17,6 +17,8 @@ for the ids in ``INTEGER_ENVS``, uniform otherwise.
 applying ``Q(s,a) += alpha (r + gamma (1 - terminated) max Q(s') - Q(s,a))`` for every env
 (updates to the same (s, a) in one step are averaged). ``alpha`` is ``lr``
 (``lr_schedule = "constant"``) or ``max(lr, 1 / n(s,a))`` with ``n`` the visit count (``"visits"``).
+Every entry starts at ``q_init`` (0 by default; an optimistic value above every return makes
+the greedy policy try each action of a visited state before it settles, Sutton & Barto 2.6).
 
 **Policy file, format ``nsac-qtable/1``** (what ``policy_json`` returns)::
 
@@ -26,9 +28,10 @@ applying ``Q(s,a) += alpha (r + gamma (1 - terminated) max Q(s') - Q(s,a))`` for
                   "radix": [...], "hashed": false, "table_size": 560},
      "rows": {"<state index>": [q_0, ..., q_{A-1}], ...},
      "action_mask": true,  # only when trained with action masks
+     "q_init": 60.0,       # only when not 0: the value of every entry never updated
      "producer": "nsac_jax 0.1.0"}
 
-Only visited rows are stored; a missing row is all zeros. The greedy action of ``obs`` is the
+Only visited rows are stored; a missing row is all ``q_init`` (0 when the file has none). The greedy action of ``obs`` is the
 arg-max (lowest index on ties) of the row of ``state_index(encoding, obs)`` over the legal actions;
 :class:`QTablePolicy` loads a file and acts with plain numpy, bit-for-bit like the trainer.
 """
@@ -110,6 +113,7 @@ class QTableConfig(BaselineConfig):
     discretization: str = "auto"
     bins: int | None = None
     max_table_size: int = 2**20
+    q_init: float = 0.0
 
     def validate(self, spec=None) -> QTableConfig:
         super().validate(spec)
@@ -120,6 +124,7 @@ class QTableConfig(BaselineConfig):
         check_choice("discretization", self.discretization, MODES)
         check_int("bins", self.bins, 1)
         check_int("max_table_size", self.max_table_size, 1, 2**26)
+        check_float("q_init", self.q_init, -1e6, 1e6)
         return self
 
     @property
@@ -201,7 +206,7 @@ class QTableTrainer(BaselineTrainer):
         env_key, key = jax.random.split(key)
         runner = reset_runner(env_key, self.env, self.env_params, self.config.num_envs, self.masked)
         size = self.encoding["table_size"]
-        return QTableState(runner, jnp.zeros((size, self.num_actions), jnp.float32),
+        return QTableState(runner, jnp.full((size, self.num_actions), self.config.q_init, jnp.float32),
                            jnp.zeros((size, self.num_actions), jnp.int32), key, jnp.zeros((), jnp.int32))
 
     def update(self, state: QTableState, _=None):
@@ -257,7 +262,9 @@ class QTableTrainer(BaselineTrainer):
         return {"format": FORMAT, "env": self.config.env, "feature_names": list(self.spec.feature_names),
                 "action_names": list(self.spec.action_names), "encoding": self.encoding,
                 "rows": {str(int(i)): [float(v) for v in q[i]] for i in rows},
-                **({"action_mask": True} if self.masked else {}), "producer": f"nsac_jax {__version__}"}
+                **({"action_mask": True} if self.masked else {}),
+                **({"q_init": float(self.config.q_init)} if self.config.q_init else {}),
+                "producer": f"nsac_jax {__version__}"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,6 +277,7 @@ class QTablePolicy:
     encoding: dict
     rows: dict[int, np.ndarray]
     action_mask: bool = False
+    q_init: float = 0.0
 
     @classmethod
     def from_dict(cls, data: dict) -> QTablePolicy:
@@ -282,7 +290,11 @@ class QTablePolicy:
         mask = data.get("action_mask", False)
         if not isinstance(mask, bool):
             raise ValueError(f"policy: action_mask: expected true or false, got {mask!r}")
-        return cls(data["env"], tuple(data["feature_names"]), tuple(data["action_names"]), data["encoding"], rows, mask)
+        q_init = data.get("q_init", 0.0)
+        if isinstance(q_init, bool) or not isinstance(q_init, (int, float)) or not math.isfinite(q_init):
+            raise ValueError(f"policy: q_init: expected a finite number, got {q_init!r}")
+        return cls(data["env"], tuple(data["feature_names"]), tuple(data["action_names"]), data["encoding"], rows, mask,
+                   float(q_init))
 
     @classmethod
     def load(cls, path) -> QTablePolicy:
@@ -291,8 +303,8 @@ class QTablePolicy:
     def q_values(self, obs) -> np.ndarray:
         obs = np.atleast_2d(np.asarray(obs, np.float32))
         idx = state_index(self.encoding, obs, xp=np)
-        zero = np.zeros(len(self.action_names), np.float32)
-        return np.stack([self.rows.get(int(i), zero) for i in idx])
+        unvisited = np.full(len(self.action_names), self.q_init, np.float32)
+        return np.stack([self.rows.get(int(i), unvisited) for i in idx])
 
     def act(self, obs, mask=None, allow_unmasked: bool = False) -> np.ndarray:
         """Greedy legal actions [M] of obs [M, d]; ``mask`` [M, A] bool, needed where the table
