@@ -55,10 +55,11 @@ def blackjack_exact_values(trainer, states) -> np.ndarray:
 
 
 def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack: bool = False,
-             base_seed: int = 0, curves: Path | None = None) -> dict:
+             base_seed: int = 0, out: Path | None = None) -> dict:
     """Train ``seeds`` seeds (vmapped) from ``base_seed`` (as ``nsac train --seed``), evaluate
-    greedily (evaluation keys from the same base seed); write the per-update diagnostics to
-    ``curves``/curves.csv when given; -> the cell's record."""
+    greedily (evaluation keys from the same base seed); when ``out`` is given, write the per-update
+    diagnostics (``curves.csv``, ``curves.png``) and every seed's policy file (``policy_seed{i}.json``,
+    as ``nsac train`` writes them, for ``nsac rules``/``eval``/``prune``) there; -> the cell's record."""
     start = time.perf_counter()
     outcome = run_training(config, seeds, base_seed, log, algo)
     trainer, state = outcome.trainer, outcome.state
@@ -86,8 +87,12 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
         nodes = [TreePolicy.from_dict(trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))).complexity()["nodes"]
                  for i in range(seeds)]
         record["nodes_mean"], record["nodes_per_seed"] = float(np.mean(nodes)), nodes
-    if curves is not None:
-        write_curves(curves, outcome.metrics)
+    if out is not None:
+        write_curves(out, outcome.metrics)
+        for i in range(seeds):
+            policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))
+            if policy is not None:
+                write_json_atomic(out / f"policy_seed{i}.json", policy)
     record["wall_seconds"] = time.perf_counter() - start
     return record
 

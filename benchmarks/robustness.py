@@ -16,7 +16,8 @@ Blackjack-v1 every seed within 0.01 of the optimum; no Table 1 mean worse (HVAC:
 ``--variant`` names a set of config overrides (:data:`VARIANTS`; "baseline" is today's defaults),
 so a mechanism is measured on the same batches. Results go to ``results/robustness.json`` (a
 resumable store: a cell with the same settings is not recomputed), ``robustness.md`` and the
-per-update diagnostics of every seed to ``results/robustness/<variant>/<env>/seed<B>/curves.csv``
+per-update diagnostics of every seed to ``results/robustness/<variant>/<env>/seed<B>/curves.csv``, beside
+each seed's policy file ``policy_seed<i>.json``
 (``--diagnose`` summarises them per seed into ``robustness_diagnostics.md`` and trains nothing). Run it with
 ``PYTHONPATH=.`` from a worktree whose package is not the installed one.
 
@@ -59,6 +60,9 @@ VARIANTS: dict[str, dict] = {
     # the bound on every step: refits and growth backtracked into KL <= 0.01 too (with it on,
     # CartPole's largest per-update KLs, 0.10-0.56, came from refits)
     "max_kl_refit": {"max_kl": 0.01, "max_kl_refit": True},
+    # the same with a looser bound: on Acrobot max_kl_refit meets both batches' targets but its
+    # seeds 0-9 mean (-83.86) is below the unbounded -81.96
+    "max_kl_refit_0.02": {"max_kl": 0.02, "max_kl_refit": True},
 }
 BATCHES = (0, 100)
 SEEDS = 10
@@ -191,7 +195,7 @@ def main(argv=None) -> int:
                 continue
             record = run_cell("nsac", config, SEEDS, episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
                               exact_blackjack=env_id == "Blackjack-v1", base_seed=base,
-                              curves=RESULTS / "robustness" / label / env_id / f"seed{base}")
+                              out=RESULTS / "robustness" / label / env_id / f"seed{base}")
             store.put(key, settings, record)
             s = summary(record["return_per_seed"], env_id)
             print(f"[{key}] mean {s['mean']:.3f} worst {s['worst']:.3f} p10 {s['p10']:.3f} below {s['below_bound']} "
