@@ -42,7 +42,7 @@ def test_decisions_changed_counts_each_removal_against_the_target():
 def test_prune_removes_the_redundant_rule_first_and_never_scores_below_the_bound(tmp_path):
     policy = _policy()
     result = prune_policy(policy, ENV, max_drop=0.0, episodes=EPISODES, num_states=400)
-    assert result.steps and result.steps[0].removed.conditions == REDUNDANT and result.steps[0].changed == 0
+    assert result.steps and result.steps[0].removed[0].conditions == REDUNDANT and result.steps[0].changed == (0,)
     assert result.bound == result.original_return
     assert result.policy.complexity()["parameters"] < policy.complexity()["parameters"]
     measured = evaluate_policy_file(result.policy, ENV, EPISODES, 0)["return_mean"]
@@ -115,3 +115,22 @@ def test_blackjack_prune_measures_exactly_and_removes_a_rule_that_changes_nothin
     assert result.policy.complexity()["parameters"] < policy.complexity()["parameters"]
     with pytest.raises(UsageError, match="has no exact return"):
         prune_policy(_policy(), ENV, exact=True)
+
+
+def test_blocks_remove_several_rules_per_measurement_and_still_meet_the_bound():
+    from nsac_jax.running.runner import exact_policy_return
+
+    nevers = [Rule(-1.0 - i, (Condition(0, ">=", 40.0 + i),)) for i in range(6)]  # no sum is >= 40
+    policy = _blackjack_policy(nevers)
+    one = prune_policy(policy, "Blackjack-v1", max_drop=0.0, num_states=400)
+    blocks = prune_policy(policy, "Blackjack-v1", max_drop=0.0, num_states=400, max_block=8)
+    assert all(len(step.removed) == 1 for step in one.steps)
+    sizes = [len(step.removed) for step in blocks.steps]
+    assert max(sizes) > 1 and len(blocks.steps) < len(one.steps), sizes  # fewer measurements
+    assert sum(sizes) == len(policy.stored_rules()) - len(blocks.policy.stored_rules())
+    for result in (one, blocks):
+        kept = [r.conditions for r in result.policy.stored_rules()]
+        assert not any(n.conditions in kept for n in nevers)
+        assert result.return_mean == exact_policy_return(result.policy, "Blackjack-v1") >= result.bound
+    with pytest.raises(ValueError, match="^max_block: "):
+        prune_policy(policy, "Blackjack-v1", max_block=0)

@@ -198,6 +198,9 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "return (Blackjack-v1) that is measured instead")
     pr.add_argument("--states", type=_int_at_least(2), default=4000, help="visited states for choosing rules and refitting")
     pr.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the episodes and the visited states")
+    pr.add_argument("--max-block", type=_int_at_least(1), default=1, help="most rules removed per return measurement: "
+                    "the block doubles after a kept removal and halves after a rejected one (for policies of "
+                    "hundreds of rules, whose one-rule-per-measurement pruning takes long)")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
@@ -374,7 +377,8 @@ def cmd_prune(args) -> None:
 
     policy = _load_policy(args.policy)
     log = lambda line: print(line, file=sys.stderr)  # noqa: E731
-    result = prune_policy(policy, args.env, args.max_drop, args.episodes, args.states, args.seed, log=log)
+    result = prune_policy(policy, args.env, args.max_drop, args.episodes, args.states, args.seed,
+                          max_block=args.max_block, log=log)
     write_text_atomic(args.out, result.policy.to_json() + "\n")
     before, after = policy.complexity()["parameters"], result.policy.complexity()["parameters"]
     print(f"wrote {args.out}: {before} -> {after} parameters, greedy return {result.original_return:.3f} -> "

@@ -14,6 +14,12 @@ Start from the policy's exact canonical form (``RulePolicy.canonical``). Repeate
    minus ``max_drop``, else try the next candidate (up to ``candidates`` of them), and stop when
    none passes.
 
+With ``max_block`` > 1 a measurement may remove several rules at once, so a policy of hundreds of
+rules (HVAC) does not need one return measurement per rule: after a kept removal the next try
+removes a block of the next-best rules by step 1's ranking, twice as many as the last (up to
+``max_block``); a rejected block is halved, and at one rule the search above goes on. With
+``max_block`` = 1 (the default) every step removes one rule, as described.
+
 The written policy is the canonical form of the last kept one, measured once more the way
 ``nsac eval`` measures it (``runner.policy_return``: same episodes and seed, or the exact
 return); if that measurement fell below the bound the previous kept policy is
@@ -42,12 +48,13 @@ from nsac_jax.running.visited import visited_states
 
 @dataclasses.dataclass(frozen=True)
 class PruneStep:
-    """One kept removal: the rule removed, the greedy decisions it changed on the state sample
-    before the refit (``changed``) and after it (``changed_after_refit``), and the policy's
-    parameters and greedy return afterwards."""
+    """One kept removal: the rules removed together (one, or a block with ``max_block`` > 1), the
+    greedy decisions each changed on the state sample when removed alone before the refit
+    (``changed``), the decisions the policy changes after the refit (``changed_after_refit``), and
+    the policy's parameters and greedy return afterwards."""
 
-    removed: SharedRule
-    changed: int
+    removed: tuple[SharedRule, ...]
+    changed: tuple[int, ...]
     changed_after_refit: int
     parameters: int
     return_mean: float
@@ -103,16 +110,17 @@ def decisions_changed(outputs: np.ndarray, weights: np.ndarray, keep: np.ndarray
 
 def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episodes: int = 100, num_states: int = 4000,
                  seed: int = 0, candidates: int = 3, reg: float = 1e-3, newton_steps: int = 30,
-                 exact: bool | None = None, log: Callable[[str], None] | None = None) -> PruneResult:
+                 exact: bool | None = None, max_block: int = 1, log: Callable[[str], None] | None = None) -> PruneResult:
     """Prune ``policy`` on ``env_id`` (see the module docstring). Returns are greedy means over
     ``episodes`` episodes from ``seed`` (as ``nsac eval --episodes --seed``), or with ``exact``
     (default: whenever ``env_id`` has an exact return) the exact expected return; decisions and
-    the refit use ``num_states`` states the original visits (half sampled, half greedy). Raises
+    the refit use ``num_states`` states the original visits (half sampled, half greedy); up to
+    ``max_block`` rules go in one measurement (module docstring). Raises
     ``ValueError`` naming a bad argument, ``UsageError`` for an env the policy does not fit."""
     if isinstance(max_drop, bool) or not isinstance(max_drop, (int, float)) or not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"max_drop: expected a finite number >= 0, got {max_drop!r}")
     for name, value, low in (("episodes", episodes, 1), ("num_states", num_states, 2), ("candidates", candidates, 1),
-                             ("newton_steps", newton_steps, 1)):
+                             ("newton_steps", newton_steps, 1), ("max_block", max_block, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
     log = log or (lambda _: None)
@@ -166,25 +174,36 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     kept_states, steps = [(weights, keep)], []
     log(f"original: {policy.complexity()['parameters']} parameters, greedy return {original_return:.3f} "
         f"(bound {bound:.3f}), {len(states)} visited states")
+    def try_removing(block: list[int]) -> bool:
+        """Remove the rules ``block`` and refit; keep the result if its return passes the bound."""
+        nonlocal weights, keep
+        trial_keep = keep.copy()
+        trial_keep[block] = False
+        mask = pattern & trial_keep[None, :]
+        trial = np.asarray(refit(jnp.asarray(weights * mask), jnp.asarray(mask))) * mask
+        score = float(greedy_return(jnp.asarray(trial), jnp.asarray(mask)))
+        if score < bound:
+            return False
+        weights, keep = trial, trial_keep
+        kept_states.append((weights, keep))
+        after = int((np.argmax(np.einsum("nak,ak->na", np.asarray(outputs), weights), -1) != target).sum())
+        steps.append(PruneStep(tuple(rules[k] for k in block), tuple(int(changed[k]) for k in block), after,
+                               as_policy(weights, keep).complexity()["parameters"], score))
+        log(f"removed rule{'s' if len(block) > 1 else ''} {', '.join(map(str, block))} "
+            f"({', '.join(str(int(changed[k])) for k in block)} decisions changed, {after} after refit): "
+            f"{steps[-1].parameters} parameters, greedy return {score:.3f}")
+        return True
+
+    block = 1  # rules per measurement: doubles after a kept removal, halves after a rejected block
     while keep.sum() > 0:
         changed = decisions_changed(np.asarray(outputs), weights, keep, target)
-        order = [k for k in np.lexsort((-params, changed)) if keep[k]][:candidates]
-        for k in order:
-            trial_keep = keep.copy()
-            trial_keep[k] = False
-            mask = pattern & trial_keep[None, :]
-            trial = np.asarray(refit(jnp.asarray(weights * mask), jnp.asarray(mask))) * mask
-            score = float(greedy_return(jnp.asarray(trial), jnp.asarray(mask)))
-            if score >= bound:
-                weights, keep = trial, trial_keep
-                kept_states.append((weights, keep))
-                after = int((np.argmax(np.einsum("nak,ak->na", np.asarray(outputs), weights), -1) != target).sum())
-                steps.append(PruneStep(rules[k], int(changed[k]), after, as_policy(weights, keep).complexity()["parameters"], score))
-                log(f"removed rule {k} ({int(changed[k])} decisions changed, {after} after refit): "
-                    f"{steps[-1].parameters} parameters, greedy return {score:.3f}")
-                break
-        else:
+        ranked = [int(k) for k in np.lexsort((-params, changed)) if keep[k]]
+        if block > 1 and len(ranked) > 1:
+            block = min(2 * block, max_block) if try_removing(ranked[:block]) else block // 2
+            continue
+        if not any(try_removing([k]) for k in ranked[:candidates]):
             break
+        block = min(2, max_block)
     for weights, keep in reversed(kept_states):  # re-measure what is written, as `nsac eval` does
         pruned = as_policy(weights, keep)
         measured = policy_return(pruned, env_id, episodes, seed, exact)
