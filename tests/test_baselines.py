@@ -211,7 +211,9 @@ def test_qtable_q_init_starts_every_entry_there_and_updates_match_a_python_repla
     np.testing.assert_array_equal(policy.q_values(unvisited), np.full((1, 6), 60.0, np.float32))
     obs = np.asarray(traj.obs).reshape(-1, 17)
     np.testing.assert_array_equal(policy.act(obs), np.asarray(trainer.greedy(new_state, jnp.asarray(obs))))
-    assert "q_init" not in qtable.make_trainer(qtable.QTableConfig(env="Postman-Fixed-v0")).policy_json(state)
+    assert "q_init" not in qtable.make_trainer(qtable.QTableConfig(env="Postman-Fixed-v0", q_init=0.0)).policy_json(state)
+    # optimistic by default on Postman only (its family: the fixed layout too)
+    assert [qtable.QTableConfig(env=e).q_init for e in ("Postman-v0", "Postman-Fixed-v0", "CartPole-v1")] == [60.0, 60.0, 0.0]
     with pytest.raises(ValueError, match="^q_init: "):
         qtable.QTableConfig(q_init=float("inf"))
     with pytest.raises(ValueError, match="q_init"):

@@ -17,7 +17,7 @@ for the ids in ``INTEGER_ENVS``, uniform otherwise.
 applying ``Q(s,a) += alpha (r + gamma (1 - terminated) max Q(s') - Q(s,a))`` for every env
 (updates to the same (s, a) in one step are averaged). ``alpha`` is ``lr``
 (``lr_schedule = "constant"``) or ``max(lr, 1 / n(s,a))`` with ``n`` the visit count (``"visits"``).
-Every entry starts at ``q_init`` (0 by default; an optimistic value above every return makes
+Every entry starts at ``q_init`` (0 by default, 60 on Postman; an optimistic value above every return makes
 the greedy policy try each action of a visited state before it settles, Sutton & Barto 2.6).
 
 **Policy file, format ``nsac-qtable/1``** (what ``policy_json`` returns)::
@@ -87,8 +87,12 @@ class QTableConfig(BaselineConfig):
     | Acrobot-v1 | 6 | 0.1 | constant | 0.99 | 1M |
     | MountainCar-v0 | 20 | 0.1 | constant | 0.99 | 1M |
     | Blackjack-v1 (native) | - | 0.001 | visits | 1.0 | 1M |
-    | Postman-v0 (native, hashed) | - | 0.1 | constant | 0.99 | 2M |
+    | Postman-v0, Postman-Fixed-v0 (native, hashed; q_init 60) | - | 0.1 | constant | 0.99 | 2M |
     | others | 4 | 0.1 | constant | 0.99 | 1M |
+
+    Postman's ``q_init`` 60 (three deliveries of 20, above every return): from 0, Postman-Fixed-v0
+    (optimum 39.00) reached 33.22 +- 0.02 (2 seeds x 2M), one route 6 steps too long from every
+    start, its alternatives never tried often enough to be learned; from 60, 38.78 +- 0.07.
     """
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
@@ -96,9 +100,10 @@ class QTableConfig(BaselineConfig):
         "Acrobot-v1": dict(bins=6),
         "MountainCar-v0": dict(bins=20),
         "Blackjack-v1": dict(lr=0.001, lr_schedule="visits", gamma=1.0),
-        "Postman-v0": dict(total_steps=2_000_000),
+        "Postman-v0": dict(total_steps=2_000_000, q_init=60.0),
     }
-    DEFAULTS: ClassVar[dict[str, Any]] = dict(bins=4, lr=0.1, lr_schedule="constant", gamma=0.99, total_steps=1_000_000)
+    DEFAULTS: ClassVar[dict[str, Any]] = dict(bins=4, lr=0.1, lr_schedule="constant", gamma=0.99, total_steps=1_000_000,
+                                              q_init=0.0)
 
     env: str = "CartPole-v1"
     num_envs: int = 8
@@ -113,7 +118,7 @@ class QTableConfig(BaselineConfig):
     discretization: str = "auto"
     bins: int | None = None
     max_table_size: int = 2**20
-    q_init: float = 0.0
+    q_init: float | None = None
 
     def validate(self, spec=None) -> QTableConfig:
         super().validate(spec)
