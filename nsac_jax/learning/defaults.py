@@ -13,10 +13,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # fell from 500 to 289 after one replacement of KL 0.042. 10 seeds x 500k, greedy
     # (benchmarks/robustness.py): seeds 100-109 499.35 (worst 494.4; replacements bounded only:
     # 497.34, worst 473.4; neither: 473.51, worst 289.1), seeds 0-9 499.98 (worst 499.8; 500.00
-    # without). Not a general default: Acrobot's seeds 0-9 drop from -81.96 to -84.50 with the
-    # replacement bound, -83.86 with both (MountainCar unchanged by the first, -100.82 / -100.00).
+    # without). MountainCar is unchanged by the replacement bound (-100.82 / -100.00), the rest
+    # is not measured with it, so it stays a preset.
     "CartPole-v1": {"total_steps": 500_000, "max_kl": 0.01, "max_kl_refit": True},
-    "Acrobot-v1": {"total_steps": 1_000_000},
+    # The same bound gets Acrobot's worst seed above -90 on both batches (10 seeds x 1M, greedy):
+    # seeds 100-109 -84.34 (worst -87.6; without: -84.42, worst -92.2), seeds 0-9 -83.86 (worst
+    # -87.7; without: -81.96, worst -84.4). The replacement bound alone: -84.39 (-88.9) / -84.50
+    # (-89.1); both with max_kl 0.02: seeds 0-9 -84.53 (worst -92.8).
+    "Acrobot-v1": {"total_steps": 1_000_000, "max_kl": 0.01, "max_kl_refit": True},
     # Sparse reward: without normalised critic inputs (velocity is ~1/20 the scale of position)
     # and an entropy bonus the car never reaches the flag (-200). 10 seeds x 1M steps: gamma 0.99
     # -119.4 (2 seeds never reach it), entropy 0.02 -122.0, 16 envs x 64 steps -111.6,
