@@ -2,18 +2,24 @@
 
 Target (compact-policy issue): greedy return still meeting the env's target (CartPole >= 495,
 Acrobot >= -85, MountainCar >= -115) with parameters CartPole <= 25 (moonshot <= 12), Acrobot
-<= 50, MountainCar <= 40; Blackjack within 0.01 of the optimum with <= 30. For every
+<= 50, MountainCar <= 40; Blackjack within 0.01 of the optimum with <= 30; the HVAC surrogates at
+the HVAC issue's return target, the better of DQN and the rule-based controller in Table 1
+(HVAC-1Zone-v0 -3,224, HVAC-5Zone-v0 -8,630), with no size of their own (the compact-policy issue
+asks for a mean below 40 over every Table 1 env). For every
 ``policy_seed*.json`` of ``--policies`` (default ``benchmarks/results/classic_control/<env>/``) it
 prunes with ``--max-drop`` = (the policy's return - the target), so the bound is the target (a
 policy already below it is pruned with drop 0), on ``--episodes`` episodes of seed 0, then
 measures the pruned policy on ``--holdout`` fresh episodes (seed 1), because pruning selects on
-the seed-0 episodes. On Blackjack every return is the exact expected return (``nsac prune``
-measures it so), and the held-out columns repeat it. Writes
+the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). On Blackjack every
+return is the exact expected return (``nsac prune`` measures it so), and the held-out columns repeat
+it. ``--max-block`` is ``nsac prune``'s (several rules per measurement). Writes
 ``benchmarks/results/prune/<env>.json`` (per seed; rerunning skips seeds already there) and
 ``<env>.md``, and the pruned policies ``<env>/policy_seed*.json``.
 
     .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 100] [--max-seeds N]
     .venv/bin/python benchmarks/prune.py --env Blackjack-v1 --policies benchmarks/results/policies/Blackjack-v1
+    .venv/bin/python benchmarks/prune.py --env HVAC-5Zone-v0 --max-block 32 \
+        --policies benchmarks/results/robustness/baseline/HVAC-5Zone-v0/seed0
 """
 
 from __future__ import annotations
@@ -35,14 +41,17 @@ from nsac_jax.util.files import write_json_atomic, write_text_atomic
 RESULTS = Path(__file__).parent / "results"
 BLACKJACK_OPTIMUM = blackjack.optimal_policy_value(envs.make("Blackjack-v1")[1])[0]
 TARGETS = {"CartPole-v1": (495.0, 25), "Acrobot-v1": (-85.0, 50), "MountainCar-v0": (-115.0, 40),
-           "Blackjack-v1": (BLACKJACK_OPTIMUM - 0.01, 30)}
+           "Blackjack-v1": (BLACKJACK_OPTIMUM - 0.01, 30), "HVAC-1Zone-v0": (-3224.0, None),
+           "HVAC-5Zone-v0": (-8630.0, None)}
+# greedy episodes to prune on and held out, where 100 would be too slow (HVAC: a simulated year each)
+EPISODES = {"HVAC-1Zone-v0": (1, 5), "HVAC-5Zone-v0": (1, 5)}
 
 
-def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path) -> dict:
+def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int = 1) -> dict:
     policy = RulePolicy.load(path)
     target = TARGETS[env][0]
     before = policy_return(policy, env, episodes, 0)
-    result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes)
+    result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block)
     result.policy.save(out)
     return {"policy": str(path.resolve().relative_to(RESULTS.parent.parent.resolve())),
             "parameters_before": policy.complexity()["parameters"],
@@ -50,7 +59,8 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path) -> 
             "return_after": result.return_mean, "bound": result.bound,
             "holdout_before": policy_return(policy, env, holdout, 1),
             "holdout_after": policy_return(result.policy, env, holdout, 1),
-            "removed": len(result.steps)}
+            "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
+            "max_block": max_block}
 
 
 def table(env: str, rows: dict, episodes: int, holdout: int) -> str:
@@ -63,11 +73,13 @@ def table(env: str, rows: dict, episodes: int, holdout: int) -> str:
     for seed, r in sorted(rows.items(), key=lambda kv: int(kv[0])):
         lines.append(f"| {seed} | {r['parameters_before']} | {r['parameters_after']} | {r['return_before']:.{d}f} | "
                      f"{r['return_after']:.{d}f} | {r['holdout_before']:.{d}f} | {r['holdout_after']:.{d}f} |")
-    mean = {k: np.mean([r[k] for r in rows.values()]) for k in next(iter(rows.values())) if k not in ("policy",)}
+    mean = {k: np.mean([r[k] for r in rows.values()]) for k in ("parameters_before", "parameters_after", "return_before",
+                                                                  "return_after", "holdout_before", "holdout_after")}
     lines.append(f"| **mean** | {mean['parameters_before']:.1f} | {mean['parameters_after']:.1f} | {mean['return_before']:.{d}f} | "
                  f"{mean['return_after']:.{d}f} | {mean['holdout_before']:.{d}f} | {mean['holdout_after']:.{d}f} |")
     met = [r for r in rows.values() if r["holdout_after"] >= target]
-    lines += ["", f"Target: <= {size} parameters at return >= {target:.{d}f}. Pruned seeds meeting the return on the held-out "
+    lines += ["", f"Target: {f'<= {size} parameters' if size else 'no size of its own'} at return >= {target:.{d}f}. "
+              f"Pruned seeds meeting the return on the held-out "
               f"episodes: {len(met)} of {len(rows)}."]
     return "\n".join(lines) + "\n"
 
@@ -75,12 +87,15 @@ def table(env: str, rows: dict, episodes: int, holdout: int) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="CartPole-v1", choices=sorted(TARGETS))
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--holdout", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=None, help="episodes to prune on (default 100; HVAC 1)")
+    ap.add_argument("--holdout", type=int, default=None, help="held-out episodes (default 100; HVAC 5)")
+    ap.add_argument("--max-block", type=int, default=1, help="most rules removed per measurement (nsac prune --max-block)")
     ap.add_argument("--max-seeds", type=int, default=None, help="prune only the first N saved policies")
     ap.add_argument("--policies", type=Path, default=None,
                     help="folder of policy_seed*.json (default: benchmarks/results/classic_control/<env>)")
     args = ap.parse_args()
+    default_episodes, default_holdout = EPISODES.get(args.env, (100, 100))
+    args.episodes, args.holdout = args.episodes or default_episodes, args.holdout or default_holdout
     out = RESULTS / "prune"
     (out / args.env).mkdir(parents=True, exist_ok=True)
     store = out / f"{args.env}.json"
@@ -93,7 +108,7 @@ def main() -> None:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
             continue
-        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / args.env / path.name)
+        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / args.env / path.name, args.max_block)
         r = rows[seed]
         print(f"seed {seed}: {r['parameters_before']} -> {r['parameters_after']} parameters, return "
               f"{r['return_before']:.4f} -> {r['return_after']:.4f} (held out {r['holdout_before']:.4f} -> {r['holdout_after']:.4f})",
