@@ -110,7 +110,8 @@ def decisions_changed(outputs: np.ndarray, weights: np.ndarray, keep: np.ndarray
 
 def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episodes: int = 100, num_states: int = 4000,
                  seed: int = 0, candidates: int = 3, reg: float = 1e-3, newton_steps: int = 30,
-                 exact: bool | None = None, max_block: int = 1, log: Callable[[str], None] | None = None) -> PruneResult:
+                 exact: bool | None = None, max_block: int = 1,
+                 log: Callable[[str], None] | None = None) -> PruneResult:
     """Prune ``policy`` on ``env_id`` (see the module docstring). Returns are greedy means over
     ``episodes`` episodes from ``seed`` (as ``nsac eval --episodes --seed``), or with ``exact``
     (default: whenever ``env_id`` has an exact return) the exact expected return; decisions and
@@ -174,8 +175,10 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     kept_states, steps = [(weights, keep)], []
     log(f"original: {policy.complexity()['parameters']} parameters, greedy return {original_return:.3f} "
         f"(bound {bound:.3f}), {len(states)} visited states")
-    def try_removing(block: list[int]) -> bool:
-        """Remove the rules ``block`` and refit; keep the result if its return passes the bound."""
+
+    def try_removing(block: list[int], changed: np.ndarray) -> bool:
+        """Remove the rules ``block`` and refit; keep the result if its return passes the bound
+        (``changed`` [K]: each rule's decisions changed, for the record)."""
         nonlocal weights, keep
         trial_keep = keep.copy()
         trial_keep[block] = False
@@ -199,9 +202,9 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
         changed = decisions_changed(np.asarray(outputs), weights, keep, target)
         ranked = [int(k) for k in np.lexsort((-params, changed)) if keep[k]]
         if block > 1 and len(ranked) > 1:
-            block = min(2 * block, max_block) if try_removing(ranked[:block]) else block // 2
+            block = min(2 * block, max_block) if try_removing(ranked[:block], changed) else block // 2
             continue
-        if not any(try_removing([k]) for k in ranked[:candidates]):
+        if not any(try_removing([k], changed) for k in ranked[:candidates]):
             break
         block = min(2, max_block)
     for weights, keep in reversed(kept_states):  # re-measure what is written, as `nsac eval` does
