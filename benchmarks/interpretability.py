@@ -13,7 +13,9 @@ For each environment of the paper, reads ``benchmarks/results/<group>/<env>/poli
   rounded on states visited by that policy (``--visited``, 0 for full precision).
 
 Environments without policies are listed as missing. ``--extra ENV=DIR`` adds (or replaces) an
-env with the policies of another run folder, e.g. one written by ``nsac train --out DIR``. The
+env with the policies of another run folder, e.g. one written by ``nsac train --out DIR`` or a
+batch of ``benchmarks/robustness.py`` (``results/robustness/<variant>/<env>/seed<B>``, whose
+returns come from ``robustness.json``). The
 HVAC surrogates' policies are read from ``benchmarks/results/hvac_policies/<env>_seed*.json``
 with their returns from ``hvac.json``.
 
@@ -74,6 +76,11 @@ def _returns(folder: Path, group_file: Path, env: str) -> list[float] | None:
         values = json.loads(summary.read_text()).get("final_return_per_seed")
         if values:
             return values
+    robustness = RESULTS / "robustness"
+    if folder.resolve().is_relative_to(robustness.resolve()):  # <variant>/<env>/seed<B>: a robustness.json cell
+        variant, env_id, base = folder.resolve().relative_to(robustness.resolve()).parts
+        cell = json.loads((RESULTS / "robustness.json").read_text())["cells"].get(f"{variant}|{env_id}|{base[4:]}")
+        return cell["return_per_seed"] if cell else None
     if group_file.exists():
         entry = json.loads(group_file.read_text()).get(env, {})
         return entry.get("return_per_seed") or entry.get("nsac", {}).get("return_per_seed")
