@@ -11,7 +11,10 @@ seeds below the worst-seed bound; ``robustness.png`` draws every seed.
 Targets (issue 21), on both batches: CartPole-v1 worst >= 475 and mean >= 495; Acrobot-v1 worst
 >= -90 and mean >= -85; MountainCar-v0 every seed reaches the flag (worst >= -130) and mean >= -110;
 Blackjack-v1 every seed within 0.01 of the optimum; no Table 1 mean worse (HVAC: compare with
-``table1.md``).
+``table1.md``). On the HVAC surrogates each batch is also judged against fixed controllers on the
+very episodes its seeds were evaluated on (:func:`controller_returns`: the rule-based controller
+and the best of the 10 constant actions, per seed), since the weather noise of an evaluation year
+depends on its key; ``--controllers`` measures them for the batches given and trains nothing.
 
 ``--variant`` names a set of config overrides (:data:`VARIANTS`; "baseline" is today's defaults),
 so a mechanism is measured on the same batches. Results go to ``results/robustness.json`` (a
@@ -32,12 +35,16 @@ import csv
 import io
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from bench_common import RESULTS, Store, fmt, make_config, run_cell
 from table1 import BUDGETS
 
 import envs
-from envs import blackjack
+from envs import blackjack, hvac
+from nsac_jax.learning.evaluate import episode_limit, evaluate
+from nsac_jax.running.runner import evaluation_keys, seed_keys
 from nsac_jax.util.files import write_bytes_atomic, write_text_atomic
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "Blackjack-v1", "HVAC-1Zone-v0", "HVAC-5Zone-v0")
@@ -85,6 +92,41 @@ def summary(per_seed: list[float], env_id: str) -> dict:
             "met": bool((mean_target is None or values.mean() >= mean_target) and (bound is None or below == 0))}
 
 
+def controller_returns(env_id: str, base: int, episodes: int) -> dict:
+    """Greedy return per seed of the rule-based controller and of each constant action on the
+    evaluation episodes of batch ``base`` (the keys :func:`bench_common.run_cell` evaluates its
+    seeds on) -> {"rule_based": [SEEDS], "constant": [10][SEEDS], "best_constant": index}."""
+    env, params = envs.make(env_id)[:2]
+    names = envs.spec(env_id).feature_names
+    keys = evaluation_keys(seed_keys(base, SEEDS))
+    limit = episode_limit(params)
+
+    def per_seed(act):
+        one = lambda key: jnp.mean(evaluate(key, env, params, lambda obs, mask: act(obs), episodes, limit))  # noqa: E731
+        return np.asarray(jax.jit(jax.vmap(one))(keys)).tolist()
+
+    rbc = per_seed(lambda obs: hvac.rule_based_controller(obs, names))
+    constants = [per_seed(lambda obs, a=a: jnp.full(obs.shape[:-1], a, jnp.int32)) for a in range(env.num_actions)]
+    return {"rule_based": rbc, "constant": constants, "best_constant": int(np.argmax([np.mean(c) for c in constants]))}
+
+
+def controllers_markdown(store: Store) -> list[str]:
+    rows = [(key, cell) for key, cell in sorted(store.data["cells"].items()) if key.startswith("controllers|")]
+    if not rows:
+        return []
+    lines = ["", "## HVAC: fixed controllers on the same evaluation episodes", "",
+             "Per seed of a batch, the controller's mean return over the episodes that seed's trained policy was "
+             "evaluated on (same keys, same weather noise).", "",
+             "| env | batch (seeds) | rule-based controller: mean (worst) | best constant action: mean (worst) |",
+             "| --- | --- | --- | --- |"]
+    for key, cell in rows:
+        _, env_id, base = key.split("|")
+        rbc, best = np.asarray(cell["rule_based"]), np.asarray(cell["constant"][cell["best_constant"]])
+        lines.append(f"| {env_id} | {base}-{int(base) + SEEDS - 1} | {fmt(rbc.mean(), None, 0)} ({fmt(rbc.min(), None, 0)}) | "
+                     f"action {cell['best_constant']}: {fmt(best.mean(), None, 0)} ({fmt(best.min(), None, 0)}) |")
+    return lines
+
+
 def markdown(store: Store) -> str:
     lines = ["# NSAC robustness over seeds (two batches of 10 seeds per env)", "",
              "Greedy return per seed; worst = the lowest seed, p10 = 10th percentile, below = seeds under the "
@@ -93,6 +135,8 @@ def markdown(store: Store) -> str:
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for key, cell in sorted(store.data["cells"].items()):
         variant, env_id, base = key.split("|")
+        if variant == "controllers":
+            continue
         s = summary(cell["return_per_seed"], env_id)
         digits = 3 if env_id == "Blackjack-v1" else 1
         goal = f"{fmt(s['mean_target'], None, digits)}, {fmt(s['bound'], None, digits)}"
@@ -100,7 +144,7 @@ def markdown(store: Store) -> str:
         lines.append(f"| {variant} | {env_id} | {base}-{int(base) + cell['seeds'] - 1} | {fmt(s['mean'], None, digits + 1)} | "
                      f"{fmt(s['worst'], None, digits)} | {fmt(s['p10'], None, digits)} | {s['below_bound'] if s['bound'] is not None else '—'} | "
                      f"{goal} | {'yes' if s['met'] else 'no'} | {seeds} | {cell['wall_seconds']:.0f} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + controllers_markdown(store)) + "\n"
 
 
 def plot(store: Store) -> bytes:
@@ -110,7 +154,7 @@ def plot(store: Store) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cells = store.data["cells"]
+    cells = {k: v for k, v in store.data["cells"].items() if not k.startswith("controllers|")}
     env_ids = [e for e in ENVS if any(k.split("|")[1] == e for k in cells)]
     fig, axes = plt.subplots(1, len(env_ids), figsize=(3.6 * len(env_ids), 3.8), dpi=100, squeeze=False)
     for ax, env_id in zip(axes[0], env_ids):
@@ -173,6 +217,8 @@ def main(argv=None) -> int:
     parser.add_argument("--total-steps", type=int, default=None,
                         help="a reduced budget for screening (cells labelled VARIANT@STEPS; default: the presets)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the markdown and picture, train nothing")
+    parser.add_argument("--controllers", action="store_true",
+                        help="HVAC envs: measure the fixed controllers on the batches' evaluation episodes; trains nothing")
     parser.add_argument("--diagnose", nargs="+", metavar="CELL", default=[],
                         help="print the per-seed diagnostics of cells VARIANT|ENV|BASE (from their curves.csv); "
                              "trains nothing")
@@ -183,7 +229,13 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     store = Store(RESULTS / "robustness.json")
-    for env_id in [] if args.report_only or args.diagnose else args.envs:
+    for env_id in args.envs if args.controllers else []:
+        for base in args.batches:
+            key, settings = f"controllers|{env_id}|{base}", {"seeds": SEEDS, "base_seed": base, "episodes": 5}
+            if env_id.startswith("HVAC") and not store.get(key, settings):
+                store.put(key, settings, controller_returns(env_id, base, 5))
+                print(f"[{key}] measured", flush=True)
+    for env_id in [] if args.report_only or args.diagnose or args.controllers else args.envs:
         episodes = 5 if env_id.startswith("HVAC") else args.episodes
         config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id], **VARIANTS[args.variant])
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
