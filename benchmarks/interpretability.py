@@ -261,7 +261,7 @@ def main(argv=None) -> None:
     folders = {env: (RESULTS / group / env, RESULTS / f"{group}.json") for group, envs_ in PAPER_ENVS.items() for env in envs_}
     for item in args.extra:
         env, _, folder = item.partition("=")
-        folders[env] = (Path(folder), Path(folder) / "missing-group.json")
+        folders[env] = (Path(folder).resolve(), Path(folder).resolve() / "missing-group.json")
     out = Path(args.out)
     reports, missing = [], []
     for env, (folder, group_file) in folders.items():
