@@ -25,3 +25,13 @@ def test_two_stores_on_one_file_keep_each_others_cells(tmp_path):
     assert set(on_disk["cells"]) == {"a|nsac", "b|ppo", "c|dqn"}
     assert on_disk["jax_version"] == "x"
     assert first.get("b|ppo", {"seeds": 1})["return_mean"] == 2.0  # a write refreshes the view
+
+
+def test_find_returns_the_cell_with_equal_settings_whatever_its_key(tmp_path):
+    store = Store(tmp_path / "r.json")
+    store.put("baseline|HVAC-1Zone-v0|0", {"seeds": 10, "base_seed": 0}, {"return_mean": -1.0})
+    store.put("baseline|HVAC-1Zone-v0|100", {"seeds": 10, "base_seed": 100}, {"return_mean": -2.0})
+    key, cell = store.find({"seeds": 10, "base_seed": 100})
+    assert key == "baseline|HVAC-1Zone-v0|100" and cell["return_mean"] == -2.0
+    assert store.find({"seeds": 10, "base_seed": 1}) is None
+    assert store.find({"seeds": 10}) is None  # a subset of the settings is not the same run
