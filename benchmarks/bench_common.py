@@ -14,10 +14,8 @@ import numpy as np
 
 import envs
 from envs import blackjack, hvac
-from nsac_jax.policies.policy import RulePolicy
-from nsac_jax.policies.tree_policy import TreePolicy
 from nsac_jax.running.learners import ALGOS
-from nsac_jax.running.runner import evaluate_states, run_training, write_curves
+from nsac_jax.running.runner import evaluate_states, policy_complexity, run_training, seed_policies, write_curves
 from nsac_jax.util.files import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
@@ -78,19 +76,14 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
         "env_steps_per_second": outcome.env_steps_per_second,
         "config": config.to_dict(), "jax_version": jax.__version__,
     }
-    if algo == "nsac":
-        spec = envs.spec(config.env)
-        params = [RulePolicy.from_ensemble(jax.tree.map(lambda leaf: leaf[i], state.ensemble), spec).complexity()["parameters"]
-                  for i in range(seeds)]
-        record["parameters_mean"], record["parameters_per_seed"] = float(np.mean(params)), params
-    if algo in ("sympol", "dsdt"):
-        nodes = [TreePolicy.from_dict(trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))).complexity()["nodes"]
-                 for i in range(seeds)]
-        record["nodes_mean"], record["nodes_per_seed"] = float(np.mean(nodes)), nodes
+    policies = seed_policies(trainer, state, seeds)
+    size = "parameters" if algo == "nsac" else "nodes" if algo in ("sympol", "dsdt") else None
+    if size is not None:
+        values = [policy_complexity(policy)[size] for policy in policies]
+        record[f"{size}_mean"], record[f"{size}_per_seed"] = float(np.mean(values)), values
     if out is not None:
         write_curves(out, outcome.metrics)
-        for i in range(seeds):
-            policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))
+        for i, policy in enumerate(policies):
             if policy is not None:
                 write_json_atomic(out / f"policy_seed{i}.json", policy)
     record["wall_seconds"] = time.perf_counter() - start

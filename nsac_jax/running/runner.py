@@ -368,6 +368,12 @@ def write_curves(out: Path, metrics: dict) -> None:
     write_bytes_atomic(out / "curves.png", buf.getvalue())
 
 
+def seed_policies(trainer, states, seeds: int) -> list[dict | None]:
+    """Each seed's policy file (``trainer.policy_json`` of seed i's state, None for a learner
+    without one) from vmapped train states with ``seeds`` on the leading axis."""
+    return [trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], states)) for i in range(seeds)]
+
+
 def policy_complexity(policy: dict) -> dict | None:
     """The size of a policy file's policy (rules: ``rules``, ``conditions``, ``parameters`` of the
     canonical form; trees: ``nodes``, ``parameters``, ...), None for a format without one."""
@@ -418,8 +424,7 @@ def train_and_write(config, settings: RunSettings, out: Path, resume: bool = Fal
     trainer, state, metrics = outcome.trainer, outcome.state, outcome.metrics
     complexity = []
     own = set(outcome.plan.local_seeds() if distributed else range(seeds))  # each host writes its own seeds
-    for i in range(seeds):
-        policy = trainer.policy_json(jax.tree.map(lambda leaf: leaf[i], state))
+    for i, policy in enumerate(seed_policies(trainer, state, seeds)):
         if policy is not None:
             if i in own:
                 write_json_atomic(out / f"policy_seed{i}.json", policy)
