@@ -90,6 +90,13 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
     return record
 
 
+def batch_settings(seeds: int, base_seed: int, episodes: int, config) -> dict:
+    """What identifies a batch of ``seeds`` vmapped seeds from ``base_seed``: its resolved config and
+    greedy evaluation episodes (the settings under which ``robustness.py`` stores it and
+    ``table1.py`` finds it)."""
+    return {"seeds": seeds, "base_seed": base_seed, "episodes": episodes, "config": config.to_dict()}
+
+
 class Store:
     """Cells in one JSON file; a cell is reused when its ``settings`` match (resumable runs).
 

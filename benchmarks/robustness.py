@@ -38,7 +38,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-from bench_common import RESULTS, Store, fmt, make_config, run_cell
+from bench_common import RESULTS, Store, batch_settings, fmt, make_config, run_cell
 from table1 import BUDGETS
 
 import envs
@@ -241,7 +241,7 @@ def main(argv=None) -> int:
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
         for base in args.batches:
             key = f"{label}|{env_id}|{base}"
-            settings = {"seeds": SEEDS, "base_seed": base, "episodes": episodes, "config": config.to_dict()}
+            settings = batch_settings(SEEDS, base, episodes, config)
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue

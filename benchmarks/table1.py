@@ -42,7 +42,7 @@ from pathlib import Path
 
 import jax
 
-from benchmarks.bench_common import RESULTS, Store, fmt, make_config, register_short_hvac, run_cell
+from benchmarks.bench_common import RESULTS, Store, batch_settings, fmt, make_config, register_short_hvac, run_cell
 from envs import blackjack, postman
 from nsac_jax.baselines.dqn import DQNConfig
 from nsac_jax.util.files import write_text_atomic
@@ -233,6 +233,7 @@ def main(argv=None) -> int:
     short_ids = register_short_hvac(QUICK_HVAC_DAYS) if args.quick else {}
     store = Store(args.out / ("table1_quick.json" if args.quick else "table1.json"))
     optimal_values(store, [e for e in env_ids if not args.quick or e == "Blackjack-v1"])
+    batches = Store(args.out / "robustness.json")  # benchmarks/robustness.py's batches, reused where one is the same run
     started = time.perf_counter()
     for env_id in [] if args.report_only else env_ids:
         run_id = short_ids.get(env_id, env_id)
@@ -247,8 +248,7 @@ def main(argv=None) -> int:
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue
-            same = None if args.quick or algo != "nsac" else Store(args.out / "robustness.json").find(
-                {"seeds": seeds, "base_seed": 0, "episodes": cell_episodes, "config": config.to_dict()})
+            same = None if args.quick or algo != "nsac" else batches.find(batch_settings(seeds, 0, cell_episodes, config))
             if same:
                 record = {key_: value for key_, value in same[1].items() if key_ != "settings"}
                 record["reused_from"] = f"robustness.json|{same[0]}"
