@@ -296,8 +296,7 @@ class QTablePolicy:
         if not isinstance(mask, bool):
             raise ValueError(f"policy: action_mask: expected true or false, got {mask!r}")
         q_init = data.get("q_init", 0.0)
-        if isinstance(q_init, bool) or not isinstance(q_init, (int, float)) or not math.isfinite(q_init):
-            raise ValueError(f"policy: q_init: expected a finite number, got {q_init!r}")
+        check_float("policy: q_init", q_init, -1e6, 1e6)  # the config's range
         return cls(data["env"], tuple(data["feature_names"]), tuple(data["action_names"]), data["encoding"], rows, mask,
                    float(q_init))
 
