@@ -100,6 +100,42 @@ def test_init_policy_starts_the_actor_from_the_file(tmp_path, tiny):
     assert state.ensemble.weights.shape == (trainer.num_actions, 4)
 
 
+def test_critic_warmup_fits_the_critic_with_the_starting_actor_fixed(tmp_path, tiny):
+    """``critic_warmup_steps``: init equals a Python loop of rollout + critic epochs from the cold
+    init (the starting rules untouched), and the env steps count the warm-up."""
+    spec = envs.spec("CartPole-v1")
+    actions = [{"name": n, "rules": []} for n in spec.action_names]
+    actions[1]["rules"] = [{"weight": 2.0, "conditions": [{"feature": "pole_angle", "index": 2, "op": ">=", "threshold": 0.0}]}]
+    path = tmp_path / "lean_right.json"
+    path.write_text(json.dumps({"format": "nsac-policy/1", "env": "CartPole-v1", "feature_names": list(spec.feature_names),
+                                "action_names": list(spec.action_names), "actions": actions}))
+    fields = tiny(5, critic_epochs=1, critic_minibatches=2)
+    warmup = 2 * fields["num_envs"] * fields["rollout_steps"]
+    trainer = make_trainer(NSACConfig(env="CartPole-v1", init_policy=str(path), critic_warmup_steps=warmup, **fields))
+    cold = make_trainer(NSACConfig(env="CartPole-v1", init_policy=str(path), **fields))
+    key = jax.random.key(0)
+    warm, initial = jax.jit(trainer.init)(key), jax.jit(cold.init)(key)
+    expected, rollout, critic_update = initial, jax.jit(cold.rollout), jax.jit(cold.critic_update)
+    for _ in range(2):
+        k, rollout_key, critic_key = jax.random.split(expected.key, 3)
+        runner, traj, _, expected = rollout(rollout_key, expected)
+        _, expected, _ = critic_update(critic_key, expected, traj)
+        expected = expected.replace(runner=runner, key=k)
+    for a, b in zip(jax.tree.leaves(warm.critic_params), jax.tree.leaves(expected.critic_params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(warm.runner.obs), np.asarray(expected.runner.obs))
+    assert not np.allclose(np.asarray(jax.tree.leaves(warm.critic_params)[0]),
+                           np.asarray(jax.tree.leaves(initial.critic_params)[0])), "the critic did not learn"
+    assert int(jnp.sum(initial.ensemble.rule_mask)) == 1
+    for a, b in zip(jax.tree.leaves(warm.ensemble), jax.tree.leaves(initial.ensemble)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(warm.update) == 0 and trainer.config.num_updates == 3
+    _, metrics = jax.jit(trainer.update)(warm)
+    assert int(metrics["env_steps"]) == 3 * fields["num_envs"] * fields["rollout_steps"]
+    with pytest.raises(ValueError, match="critic_warmup_steps: expected fewer than"):
+        NSACConfig(env="CartPole-v1", critic_warmup_steps=fields["total_steps"], **fields)
+
+
 def test_init_policy_from_another_env_is_refused_unless_names_match(tmp_path, capsys, tiny_flags, monkeypatch):
     path = seasonal_policy_file(tmp_path / "seasonal.json")
     code = main(["train", "--env", "CartPole-v1", "--init-policy", path, *tiny_flags(), "--out", str(tmp_path / "r")])

@@ -129,7 +129,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     from nsac_jax.cli.train import CONFIG_FLAGS
 
     for flag, (field, what) in CONFIG_FLAGS.items():
-        low = 0 if field == "warm_start_steps" else 1
+        low = 0 if field in ("warm_start_steps", "critic_warmup_steps") else 1
         t.add_argument(flag, type=_int_at_least(low), default=None, help=_config_flag_help(what, field, algo, env))
     t.add_argument("--rule-basis", choices=("per_action", "shared"), default=None,
                    help=_config_flag_help("one rule set per action, or one shared by all actions (README, 'Shared rule basis')",

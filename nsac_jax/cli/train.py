@@ -26,6 +26,8 @@ CONFIG_FLAGS = {  # nsac train flag -> (config field, what it sets)
     "--num-envs": ("num_envs", "parallel envs per seed"),
     "--rollout-steps": ("rollout_steps", "steps per env per update"),
     "--warm-start-steps": ("warm_start_steps", "env steps of neural A2C warm start"),
+    "--critic-warmup-steps": ("critic_warmup_steps", "env steps in which only the critic learns, the starting "
+                              "rule actor fixed (e.g. with --init-policy)"),
 }
 FLAG_FIELDS = {**{flag[2:].replace("-", "_"): field for flag, (field, _) in CONFIG_FLAGS.items()},
                "rule_basis": "rule_basis", "action_mask": "action_mask", "init_policy": "init_policy"}  # args name -> config field

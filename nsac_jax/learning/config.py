@@ -55,6 +55,9 @@ class NSACConfig(ConfigBase):
     ``warm_start_steps`` env steps of neural A2C (MLP actor, lr ``warm_start_lr``) first;
     or ``init_policy``, a rule-policy file (for this env, or one with the same feature and action
     names, e.g. from ``nsac imitate``), whose rules start the actor instead of the empty ensemble.
+    ``critic_warmup_steps`` env steps (after any warm start) in which only the critic learns: the
+    starting rule actor (the ``init_policy``'s rules, else none) collects the rollouts unchanged,
+    so the actor's first step is taken on a critic of that actor rather than an untrained one.
     ``action_mask`` (envs whose spec ``has_action_mask``): illegal actions get logit ``-inf`` in
     sampling, log-probabilities, the actor loss (policy gradient, KL, entropy) and the greedy choice.
     ``kl_target > 0`` adapts the KL coefficient per seed as PPO's adaptive-KL variant
@@ -109,12 +112,22 @@ class NSACConfig(ConfigBase):
     max_kl: float | None = None
     max_kl_refit: bool | None = None
     init_policy: str = ""
+    critic_warmup_steps: int = 0
     stagger_envs: bool | None = None
     critic_cyclic_time: bool = False
 
     @property
     def warm_start_updates(self) -> int:
         return self.warm_start_steps // self.steps_per_update
+
+    @property
+    def critic_warmup_updates(self) -> int:
+        return self.critic_warmup_steps // self.steps_per_update
+
+    @property
+    def pretrain_steps(self) -> int:
+        """Env steps per seed before the first boosting step (warm start, then critic warm-up)."""
+        return self.warm_start_steps + self.critic_warmup_steps
 
     def validate(self, spec=None) -> NSACConfig:
         """Raise ``ValueError`` naming the first bad field and its allowed range; returns self.
@@ -126,6 +139,7 @@ class NSACConfig(ConfigBase):
                      "critic_epochs", "critic_minibatches", "num_thresholds", "beam_width", "newton_steps"):
             check_int(name, getattr(self, name), 1)
         check_int("warm_start_steps", self.warm_start_steps, 0)
+        check_int("critic_warmup_steps", self.critic_warmup_steps, 0)
         if self.num_rules > 256:
             raise ValueError(f"num_rules: expected an integer in [1, 256], got {self.num_rules}")
         if obs_dim is not None and self.max_conditions > max(obs_dim, 1) * 2:
@@ -164,6 +178,11 @@ class NSACConfig(ConfigBase):
         if self.warm_start_steps >= self.total_steps:
             raise ValueError(
                 f"warm_start_steps: expected fewer than total_steps = {self.total_steps}, got {self.warm_start_steps}"
+            )
+        if self.pretrain_steps >= self.total_steps:
+            raise ValueError(
+                f"critic_warmup_steps: expected fewer than total_steps - warm_start_steps = "
+                f"{self.total_steps - self.warm_start_steps}, got {self.critic_warmup_steps}"
             )
         return self
 

@@ -43,7 +43,7 @@ from nsac_jax.learning.networks import MLP, fit_minibatches, normalize_advantage
 from nsac_jax.learning.normalize import RunningStats, init_stats, normalize, update_stats
 from nsac_jax.learning.protocol import Learner, build_learner, train_function
 from nsac_jax.learning.rollout import EnvRunner, collect, recent_return, reset_runner, stagger
-from nsac_jax.learning.warm_start import warm_start
+from nsac_jax.learning.warm_start import critic_warmup, warm_start
 
 
 def rules_changed(old: RuleEnsemble, new: RuleEnsemble) -> jax.Array:
@@ -169,6 +169,8 @@ class Trainer(Learner):
         )
         if c.warm_start_updates > 0:
             state = warm_start(self, state)
+        if c.critic_warmup_updates > 0:
+            state = critic_warmup(self, state)
         return state
 
     def critic_inputs(self, stats: RunningStats, obs: jax.Array) -> jax.Array:
@@ -259,7 +261,7 @@ class Trainer(Learner):
                                                             self.search.shared))
         n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble), batch.targets
         metrics = {
-            "env_steps": (state.update + 1) * n + c.warm_start_updates * n,
+            "env_steps": (state.update + 1 + c.warm_start_updates + c.critic_warmup_updates) * n,
             "return_mean": recent_return(runner),
             "value_loss": critic_loss,
             "reward_max": jnp.max(env_reward),

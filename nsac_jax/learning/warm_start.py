@@ -1,7 +1,12 @@
-"""Neural warm start (Appendix E of the NSAC paper): A2C with an MLP actor trains the critic
-for ``warm_start_steps`` env steps; the MLP actor is then dropped and the rule actor starts
-empty on top of the pretrained critic. The actor step is the A2C baseline's
-(:class:`nsac_jax.learning.networks.A2CStep`), run with NSAC's critic update."""
+"""Critic warm starts, run by ``Trainer.init`` before the first boosting step.
+
+* :func:`warm_start`, the neural warm start (Appendix E of the NSAC paper): A2C with an MLP actor
+  trains the critic for ``warm_start_steps`` env steps; the MLP actor is then dropped and the
+  rule actor starts empty on top of the pretrained critic. The actor step is the A2C baseline's
+  (:class:`nsac_jax.learning.networks.A2CStep`), run with NSAC's critic update.
+* :func:`critic_warmup`: ``critic_warmup_steps`` env steps of NSAC's own rollouts and critic
+  epochs with the rule actor held fixed (its starting rules, e.g. an imitated controller's), so
+  that the first policy-gradient step sees advantages of a critic fitted to that actor."""
 
 from __future__ import annotations
 
@@ -34,4 +39,19 @@ def warm_start(trainer, state):
 
     carry = (state.replace(key=key), ActorState(actor_params, actor_opt.init(actor_params)))
     (state, _), _ = jax.lax.scan(a2c_update, carry, None, length=c.warm_start_updates)
+    return state
+
+
+def critic_warmup(trainer, state):
+    """Run ``config.critic_warmup_updates`` updates of rollout and critic epochs only (the rule
+    actor ``state.ensemble`` unchanged, the count bonus counted as in training); returns the state
+    with the fitted critic, the advanced envs and key, update counter unchanged."""
+
+    def critic_only(state, _):
+        key, rollout_key, critic_key = jax.random.split(state.key, 3)
+        runner, traj, _, state = trainer.rollout(rollout_key, state)
+        _, state, _ = trainer.critic_update(critic_key, state, traj)
+        return state.replace(runner=runner, key=key), None
+
+    state, _ = jax.lax.scan(critic_only, state, None, length=trainer.config.critic_warmup_updates)
     return state

@@ -104,7 +104,7 @@ class ConfigBase:
     """Base of frozen config dataclasses: per-env defaults resolved and the result validated at
     construction; ``to_dict`` and a type-checked ``from_dict``; the run length of a rollout
     learner (``steps_per_update``, ``num_updates``) from ``num_envs``, ``rollout_steps``,
-    ``total_steps`` and, where the learner has one, ``warm_start_steps``."""
+    ``total_steps`` less, where the learner has them, its ``pretrain_steps`` (warm starts)."""
 
     DEFAULTS: ClassVar[dict[str, Any]] = {}  # the learner's values of its None-default fields
     ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = {}  # env id -> that env's values
@@ -149,7 +149,7 @@ class ConfigBase:
 
     @property
     def num_updates(self) -> int:
-        return max(1, (self.total_steps - getattr(self, "warm_start_steps", 0)) // self.steps_per_update)
+        return max(1, (self.total_steps - getattr(self, "pretrain_steps", 0)) // self.steps_per_update)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values (tuples as lists), loadable by ``from_dict``."""
