@@ -16,8 +16,9 @@ measures the pruned policy on ``--holdout`` fresh episodes (seed 1), because pru
 the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). On Blackjack every
 return is the exact expected return (``nsac prune`` measures it so), and the held-out columns repeat
 it. ``--max-block`` is ``nsac prune``'s (several rules per measurement). Writes
-``benchmarks/results/prune/<env>.json`` (per seed; rerunning skips seeds already there) and
-``<env>.md``, and the pruned policies ``<env>/policy_seed*.json``.
+``benchmarks/results/prune/<env>.json`` (per seed) and ``<env>.md``, and the pruned policies
+``<env>/policy_seed*.json``. Rerunning skips a stored seed only when it pruned the same policy
+file with the same ``--max-block``; rows of another ``--policies`` folder are dropped.
 
     .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 100] [--max-seeds N]
     .venv/bin/python benchmarks/prune.py --env Blackjack-v1 --policies benchmarks/results/policies/Blackjack-v1
@@ -50,13 +51,17 @@ TARGETS = {"CartPole-v1": (495.0, 25), "Acrobot-v1": (-85.0, 50), "MountainCar-v
 EPISODES = {"HVAC-1Zone-v0": (1, 5), "HVAC-5Zone-v0": (1, 5)}
 
 
+def _relative(path: Path) -> str:
+    return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
+
+
 def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int = 1) -> dict:
     policy = RulePolicy.load(path)
     target = TARGETS[env][0]
     before = policy_return(policy, env, episodes, 0)
     result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block)
     result.policy.save(out)
-    return {"policy": str(path.resolve().relative_to(RESULTS.parent.parent.resolve())),
+    return {"policy": _relative(path),
             "parameters_before": policy.complexity()["parameters"],
             "parameters_after": result.policy.complexity()["parameters"], "return_before": before,
             "return_after": result.return_mean, "bound": result.bound,
@@ -107,6 +112,11 @@ def main() -> None:
     paths = sorted(source.glob("policy_seed*.json"), key=lambda p: int(re.search(r"seed(\d+)", p.name).group(1)))
     if not paths:
         ap.exit(2, f"prune.py: --policies: no policy_seed*.json in {source}\n")
+    wanted = {re.search(r"seed(\d+)", path.name).group(1): path for path in paths}
+    # a stored seed is reused only if it pruned this very policy file the same way; rows of another
+    # --policies folder are dropped, so the table never mixes two batches
+    rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == _relative(wanted[seed])
+            and r.get("max_block", 1) == args.max_block}
     for path in paths[:args.max_seeds]:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
