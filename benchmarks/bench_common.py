@@ -90,6 +90,12 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
     return record
 
 
+def cell_settings(seeds: int, total_steps: int, episodes: int, config) -> dict:
+    """What identifies a ``table1.py`` cell (and a ``trees.py`` cell, which looks it up there): seeds
+    from base seed 0, budget, greedy evaluation episodes and the full resolved config."""
+    return {"seeds": seeds, "total_steps": total_steps, "episodes": episodes, "config": config.to_dict()}
+
+
 def batch_settings(seeds: int, base_seed: int, episodes: int, config) -> dict:
     """What identifies a batch of ``seeds`` vmapped seeds from ``base_seed``: its resolved config and
     greedy evaluation episodes (the settings under which ``robustness.py`` stores it and

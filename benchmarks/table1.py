@@ -42,7 +42,16 @@ from pathlib import Path
 
 import jax
 
-from benchmarks.bench_common import RESULTS, Store, batch_settings, fmt, make_config, register_short_hvac, run_cell
+from benchmarks.bench_common import (
+    RESULTS,
+    Store,
+    batch_settings,
+    cell_settings,
+    fmt,
+    make_config,
+    register_short_hvac,
+    run_cell,
+)
 from envs import blackjack, postman
 from nsac_jax.baselines.dqn import DQNConfig
 from nsac_jax.util.files import write_text_atomic
@@ -244,7 +253,7 @@ def main(argv=None) -> int:
             key = f"{run_id}|{algo}"
             env, overrides = ROW_CONFIGS.get(run_id, (run_id, {}))
             config = make_config(algo, env, budget, **overrides)
-            settings = {"seeds": seeds, "total_steps": budget, "episodes": cell_episodes, "config": config.to_dict()}
+            settings = cell_settings(seeds, budget, cell_episodes, config)
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue

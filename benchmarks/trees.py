@@ -1,0 +1,99 @@
+"""The tree learners against their published figures (issue: the paper's interpretable competitors).
+
+SYMPOL (Marton et al., ICLR 2025) reports CartPole-v1 500 with 39.4 nodes and Acrobot-v1 -80 with
+78.6 nodes; D-SDT (Silva et al., AISTATS 2020, as the SYMPOL paper ran it) CartPole 128 with 14.2
+nodes and Acrobot -205 with 17.0 (``../shared/REFERENCE.md``). Both at 1M env steps per seed.
+
+For each of ``--algos`` (sympol, dsdt) on each of ``--envs`` (CartPole-v1, Acrobot-v1) this trains
+``--seeds`` seeds (10) for ``--total-steps`` (1,000,000) with the learner's per-env values
+(``nsac train --algo A --env E`` resolves the same config), evaluates each seed's hard tree greedily
+on ``--episodes`` (100) episodes, counts its nodes (internal + leaf after removing unreachable and
+redundant nodes, SYMPOL's count) and writes ``benchmarks/results/trees.json`` / ``trees.md``: mean ±
+std of the return, the worst seed, the mean node count, the published figures and the difference.
+A cell that ``table1.py`` already ran with the same settings (Acrobot's row budget is 1M) is taken
+from ``table1.json`` and marked ``reused_from``; a cell already in ``trees.json`` with the same
+settings is not recomputed, so an interrupted run resumes.
+
+    .venv/bin/python benchmarks/trees.py [--envs CartPole-v1 Acrobot-v1] [--algos sympol dsdt] [--seeds 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from benchmarks.bench_common import RESULTS, Store, cell_settings, fmt, make_config, run_cell
+from nsac_jax.util.files import write_text_atomic
+
+PUBLISHED = {  # (algo, env) -> (return, nodes), REFERENCE.md
+    ("sympol", "CartPole-v1"): (500.0, 39.4), ("sympol", "Acrobot-v1"): (-80.0, 78.6),
+    ("dsdt", "CartPole-v1"): (128.0, 14.2), ("dsdt", "Acrobot-v1"): (-205.0, 17.0),
+}
+NAMES = {"sympol": "SYMPOL", "dsdt": "D-SDT"}
+ENVS = ("CartPole-v1", "Acrobot-v1")
+
+
+def markdown(store: Store) -> str:
+    lines = ["# Tree learners against their published figures (benchmarks/trees.py)", "",
+             "Greedy return of the hard tree (mean ± std over seeds, worst seed), nodes = internal + leaf after "
+             "removing unreachable and redundant nodes (mean over seeds). Published: SYMPOL's paper (ICLR 2025), "
+             "D-SDT as that paper ran it.", "",
+             "| learner | env | env steps/seed | seeds | return | worst seed | nodes | published return | published nodes "
+             "| return - published | nodes - published | source |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key, c in sorted(store.data["cells"].items()):
+        ret, nodes = PUBLISHED[(c["algo"], c["env"])]
+        lines.append(
+            f"| {NAMES[c['algo']]} | {c['env']} | {c['env_steps_per_seed']:,} | {c['seeds']} | "
+            f"{fmt(c['return_mean'], c['return_std'])} | {min(c['return_per_seed']):.2f} | {c['nodes_mean']:.1f} | "
+            f"{ret:g} | {nodes:g} | {c['return_mean'] - ret:+.2f} | {c['nodes_mean'] - nodes:+.1f} | "
+            f"{c.get('reused_from', 'trained here')} |")
+    lines += ["", "Per seed:", ""]
+    for key, c in sorted(store.data["cells"].items()):
+        pairs = ", ".join(f"{r:.1f} ({n})" for r, n in zip(c["return_per_seed"], c["nodes_per_seed"]))
+        lines.append(f"- {key}: return (nodes) {pairs}; {c['wall_seconds'] / 60:.1f} min wall")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    parser.add_argument("--algos", nargs="+", default=list(NAMES), choices=list(NAMES))
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--total-steps", type=int, default=1_000_000)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--report-only", action="store_true", help="rewrite trees.md from trees.json, train nothing")
+    args = parser.parse_args(argv)
+    for name in ("seeds", "total_steps", "episodes"):
+        if getattr(args, name) < 1:
+            print(f"trees.py: --{name.replace('_', '-')}: expected an integer >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    store, table1 = Store(RESULTS / "trees.json"), Store(RESULTS / "table1.json")
+    for env_id in [] if args.report_only else args.envs:
+        for algo in args.algos:
+            key = f"{env_id}|{algo}"
+            config = make_config(algo, env_id, args.total_steps)
+            settings = cell_settings(args.seeds, args.total_steps, args.episodes, config)
+            if store.get(key, settings):
+                print(f"[{key}] done already, skipped", flush=True)
+                continue
+            same = table1.find(settings)
+            if same:
+                record = {k: v for k, v in same[1].items() if k != "settings"}
+                record["reused_from"] = f"table1.json|{same[0]}"
+                print(f"[{key}] the same run is table1.json's {same[0]!r}: reused", flush=True)
+            else:
+                record = run_cell(algo, config, args.seeds, args.episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True))
+            store.put(key, settings, record)
+            print(f"[{key}] {fmt(record['return_mean'], record['return_std'])}, {np.mean(record['nodes_per_seed']):.1f} nodes",
+                  flush=True)
+    text = markdown(store)
+    write_text_atomic(RESULTS / "trees.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
