@@ -23,13 +23,14 @@ with their returns from ``hvac.json``.
 against parameters (mean over seeds) of every policy family measured: the saved per-action
 policies (K = 12, C = 3, full budget), the cells of ``benchmarks/rule_count.py`` (per-action and
 shared K, ``rule_count.json``), the pruned policies of ``benchmarks/prune.py`` (held-out
-returns), and SYMPOL's published sizes (CartPole 500 with 39.4 nodes, Acrobot -80 with 78.6) as
-reference points. ``pareto.md`` / ``pareto.json`` list the points and per env the smallest
-policy meeting the return target, else the smallest size at the best return and the best return
-within the parameter target. Targets: return CartPole >= 495, Acrobot >= -85, MountainCar >=
--115, Blackjack within 0.01 of the optimum, HVAC no worse than the current NSAC cell;
-parameters CartPole <= 25 (moonshot <= 12), Acrobot <= 50, MountainCar <= 40, Blackjack <= 30,
-mean over the Table 1 envs < 40. Missing families are listed, not invented.
+returns), and as reference points SYMPOL's published sizes (CartPole 500 with 39.4 nodes, Acrobot
+-80 with 78.6) and the SYMPOL and D-SDT cells of ``table1.json`` (trained here; their node count
+is also their parameter count, one per threshold plus one per leaf). ``pareto.md`` /
+``pareto.json`` list the points and per env the smallest NSAC policy meeting the return target,
+else the smallest size at the best return and the best return within the parameter target.
+Targets: return CartPole >= 495, Acrobot >= -85, MountainCar >= -115, Blackjack within 0.01 of
+the optimum, HVAC no worse than the current NSAC cell; parameters CartPole <= 25 (moonshot <=
+12), Acrobot <= 50, MountainCar <= 40, Blackjack <= 30, mean over the Table 1 envs < 40. Missing families are listed, not invented.
 
     .venv/bin/python benchmarks/interpretability.py [--visited 2000] [--extra MountainCar-v0=/tmp/mc]
 """
@@ -57,6 +58,7 @@ PAPER_NSAC_PARAMETERS = 61.23  # mean over the paper's environments
 PAPER_SYMPOL_PARAMETERS = 95.6
 SYMPOL_PUBLISHED = {"CartPole-v1": (39.4, 500.0), "Acrobot-v1": (78.6, -80.0)}  # (tree nodes, return), REFERENCE.md
 HVAC_POLICIES = RESULTS / "hvac_policies"
+TREE_LEARNERS = {"sympol": "SYMPOL", "dsdt": "D-SDT"}  # table1.py's tree cells, by algo
 
 
 def _seed_of(path: Path) -> int:
@@ -168,7 +170,17 @@ def pareto_points(env: str, report: dict | None) -> list[dict]:
         nodes, ret = SYMPOL_PUBLISHED[env]
         points.append({"family": "SYMPOL (published, nodes)", "parameters": nodes, "return": ret, "seeds": None,
                        "source": "REFERENCE.md", "reference": True})
-    return points
+    return points + tree_points(env)
+
+
+def tree_points(env: str) -> list[dict]:
+    """The tree learners' Table 1 cells of ``env`` (``table1.json``, mean nodes and greedy return over
+    seeds), as reference points: trained in this harness, but not rule policies."""
+    store = RESULTS / "table1.json"
+    cells = json.loads(store.read_text())["cells"] if store.exists() else {}
+    return [{"family": f"{TREE_LEARNERS[c['algo']]} (measured, nodes)", "parameters": c["nodes_mean"],
+             "return": c["return_mean"], "seeds": c["seeds"], "source": f"table1.json {key}", "reference": True}
+            for key, c in sorted(cells.items()) if c["env"] == env and c["algo"] in TREE_LEARNERS]
 
 
 def pareto_summary(env: str, points: list[dict], target: float | None) -> dict:
@@ -189,10 +201,10 @@ def plot_pareto(env: str, points: list[dict], target: float | None, path: Path) 
 
     fig = Figure(figsize=(6, 4))
     ax = fig.add_subplot()
-    families = {"saved": "o", "per_action": "s", "shared": "^", "pruned": "D", "SYMPOL": "*"}
+    families = {"saved": "o", "per_action": "s", "shared": "^", "pruned": "D", "SYMPOL": "*", "D-SDT": "P"}
     for p in points:
         marker = next(m for name, m in families.items() if p["family"].startswith(name))
-        ax.scatter(p["parameters"], p["return"], marker=marker, s=80 if marker == "*" else 40,
+        ax.scatter(p["parameters"], p["return"], marker=marker, s=80 if marker in "*P" else 40,
                    color="grey" if p.get("reference") else None)
         ax.annotate(p["family"], (p["parameters"], p["return"]), fontsize=6, xytext=(3, 3), textcoords="offset points")
     if target is not None:
@@ -200,7 +212,7 @@ def plot_pareto(env: str, points: list[dict], target: float | None, path: Path) 
     if env in PARAMETER_TARGETS:
         ax.axvline(PARAMETER_TARGETS[env], linestyle=":", color="red", linewidth=0.8,
                    label=f"parameter target {PARAMETER_TARGETS[env]}")
-    ax.set_xlabel("parameters (canonical form; SYMPOL: tree nodes)")
+    ax.set_xlabel("parameters (canonical form; SYMPOL, D-SDT: tree nodes)")
     ax.set_ylabel("greedy return (mean over seeds)")
     ax.set_title(env)
     if ax.get_legend_handles_labels()[0]:
