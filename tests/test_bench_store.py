@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from benchmarks.bench_common import Store
 
 
@@ -35,3 +37,28 @@ def test_find_returns_the_cell_with_equal_settings_whatever_its_key(tmp_path):
     assert key == "baseline|HVAC-1Zone-v0|100" and cell["return_mean"] == -2.0
     assert store.find({"seeds": 10, "base_seed": 1}) is None
     assert store.find({"seeds": 10}) is None  # a subset of the settings is not the same run
+
+
+def test_trees_benchmark_reuses_the_table1_cell_of_the_same_run(tmp_path, monkeypatch):
+    """benchmarks/trees.py takes a Table 1 cell with equal settings instead of training, and reports
+    it against the published figures; a cell with other settings is not taken."""
+    from benchmarks import trees
+    from benchmarks.bench_common import cell_settings, make_config
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained although table1.json holds the same run")
+
+    monkeypatch.setattr(trees, "RESULTS", tmp_path)
+    monkeypatch.setattr(trees, "run_cell", no_training)
+    config = make_config("sympol", "Acrobot-v1", 1_000_000)
+    record = {"algo": "sympol", "env": "Acrobot-v1", "seeds": 2, "env_steps_per_seed": 999_424, "return_mean": -82.0,
+              "return_std": 1.0, "return_per_seed": [-81.0, -83.0], "nodes_mean": 60.5, "nodes_per_seed": [55, 66],
+              "wall_seconds": 60.0}
+    Store(tmp_path / "table1.json").put("Acrobot-v1|sympol", cell_settings(2, 1_000_000, 100, config), record)
+    assert trees.main(["--envs", "Acrobot-v1", "--algos", "sympol", "--seeds", "2"]) == 0
+    cell = json.loads((tmp_path / "trees.json").read_text())["cells"]["Acrobot-v1|sympol"]
+    assert cell["reused_from"] == "table1.json|Acrobot-v1|sympol" and cell["return_mean"] == -82.0
+    row = next(line for line in (tmp_path / "trees.md").read_text().splitlines() if line.startswith("| SYMPOL"))
+    assert "| -80 | 78.6 | -2.00 | -18.1 |" in row and "| -83.00 |" in row  # published, differences, worst seed
+    with pytest.raises(AssertionError, match="trained although"):  # a 3-seed run is not the 2-seed cell
+        trees.main(["--envs", "Acrobot-v1", "--algos", "sympol", "--seeds", "3"])
