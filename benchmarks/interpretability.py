@@ -24,8 +24,8 @@ against parameters (mean over seeds) of every policy family measured: the saved 
 policies (K = 12, C = 3, full budget), the cells of ``benchmarks/rule_count.py`` (per-action and
 shared K, ``rule_count.json``), the pruned policies of ``benchmarks/prune.py`` (held-out
 returns), and as reference points SYMPOL's published sizes (CartPole 500 with 39.4 nodes, Acrobot
--80 with 78.6) and the SYMPOL and D-SDT cells of ``table1.json`` (trained here; their node count
-is also their parameter count, one per threshold plus one per leaf). ``pareto.md`` /
+-80 with 78.6) and the SYMPOL and D-SDT cells of ``table1.json`` and ``trees.json`` (trained
+here; their node count is also their parameter count, one per threshold plus one per leaf). ``pareto.md`` /
 ``pareto.json`` list the points and per env the smallest NSAC policy meeting the return target,
 else the smallest size at the best return and the best return within the parameter target.
 Targets: return CartPole >= 495, Acrobot >= -85, MountainCar >= -115, Blackjack within 0.01 of
@@ -33,6 +33,11 @@ the optimum, HVAC no worse than the current NSAC cell; parameters CartPole <= 25
 12), Acrobot <= 50, MountainCar <= 40, Blackjack <= 30, mean over the Table 1 envs < 40. Missing families are listed, not invented.
 
     .venv/bin/python benchmarks/interpretability.py [--visited 2000] [--extra MountainCar-v0=/tmp/mc]
+
+The committed ``rules/`` files were written with ``--extra`` for the 10-seed batches of the current
+presets: ``MountainCar-v0=benchmarks/results/policies/MountainCar-v0``,
+``Blackjack-v1=benchmarks/results/policies/Blackjack-v1`` and
+``HVAC-{1,5}Zone-v0=benchmarks/results/robustness/baseline/HVAC-{1,5}Zone-v0/seed0``.
 """
 
 from __future__ import annotations
@@ -174,13 +179,19 @@ def pareto_points(env: str, report: dict | None) -> list[dict]:
 
 
 def tree_points(env: str) -> list[dict]:
-    """The tree learners' Table 1 cells of ``env`` (``table1.json``, mean nodes and greedy return over
-    seeds), as reference points: trained in this harness, but not rule policies."""
-    store = RESULTS / "table1.json"
-    cells = json.loads(store.read_text())["cells"] if store.exists() else {}
-    return [{"family": f"{TREE_LEARNERS[c['algo']]} (measured, nodes)", "parameters": c["nodes_mean"],
-             "return": c["return_mean"], "seeds": c["seeds"], "source": f"table1.json {key}", "reference": True}
-            for key, c in sorted(cells.items()) if c["env"] == env and c["algo"] in TREE_LEARNERS]
+    """The tree learners' cells of ``env`` in ``table1.json`` and ``trees.json`` (the published 1M
+    budget; a cell it took from Table 1 is listed once), mean nodes and greedy return over seeds,
+    as reference points: trained in this harness, but not rule policies."""
+    points = []
+    for name in ("table1.json", "trees.json"):
+        store = RESULTS / name
+        cells = json.loads(store.read_text())["cells"] if store.exists() else {}
+        points += [{"family": f"{TREE_LEARNERS[c['algo']]} (measured, {c['env_steps_per_seed'] // 1000}k steps, nodes)",
+                    "parameters": c["nodes_mean"], "return": c["return_mean"], "seeds": c["seeds"],
+                    "source": f"{name} {key}", "reference": True}
+                   for key, c in sorted(cells.items())
+                   if c["env"] == env and c["algo"] in TREE_LEARNERS and "reused_from" not in c]
+    return points
 
 
 def pareto_summary(env: str, points: list[dict], target: float | None) -> dict:
