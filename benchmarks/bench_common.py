@@ -133,6 +133,15 @@ class Store:
         benchmark's run of the very same training and evaluation (training is deterministic)."""
         return next(((key, cell) for key, cell in self.data["cells"].items() if cell.get("settings") == settings), None)
 
+    def reusable(self, settings: dict) -> dict | None:
+        """The record of :meth:`find`'s cell, without its settings and marked ``reused_from``
+        ("<file>|<key>"), for another store to keep as its own cell; None when there is none."""
+        same = self.find(settings)
+        if same is None:
+            return None
+        record = {k: v for k, v in same[1].items() if k != "settings"}
+        return {**record, "reused_from": f"{self.path.name}|{same[0]}"}
+
     def put(self, key: str, settings: dict, record: dict) -> None:
         self._update(lambda data: data["cells"].__setitem__(key, {**record, "settings": settings}))
 

@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_common import Store
 from benchmarks.rule_count import PARAMETER_TARGETS, RETURN_TARGETS
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.util.files import write_json_atomic, write_text_atomic
@@ -184,8 +185,7 @@ def tree_points(env: str) -> list[dict]:
     as reference points: trained in this harness, but not rule policies."""
     points = []
     for name in ("table1.json", "trees.json"):
-        store = RESULTS / name
-        cells = json.loads(store.read_text())["cells"] if store.exists() else {}
+        cells = Store(RESULTS / name).data["cells"]
         points += [{"family": f"{TREE_LEARNERS[c['algo']]} (measured, {c['env_steps_per_seed'] // 1000}k steps, nodes)",
                     "parameters": c["nodes_mean"], "return": c["return_mean"], "seeds": c["seeds"],
                     "source": f"{name} {key}", "reference": True}

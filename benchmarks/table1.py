@@ -257,11 +257,10 @@ def main(argv=None) -> int:
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue
-            same = None if args.quick or algo != "nsac" else batches.find(batch_settings(seeds, 0, cell_episodes, config))
-            if same:
-                record = {key_: value for key_, value in same[1].items() if key_ != "settings"}
-                record["reused_from"] = f"robustness.json|{same[0]}"
-                print(f"[{key}] the same run is robustness.json's {same[0]!r}: reused", flush=True)
+            reusable = not args.quick and algo == "nsac"
+            record = batches.reusable(batch_settings(seeds, 0, cell_episodes, config)) if reusable else None
+            if record:
+                print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
                 record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
                                   exact_blackjack=env_id == "Blackjack-v1")

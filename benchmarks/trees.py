@@ -79,11 +79,9 @@ def main(argv=None) -> int:
             if store.get(key, settings):
                 print(f"[{key}] done already, skipped", flush=True)
                 continue
-            same = table1.find(settings)
-            if same:
-                record = {k: v for k, v in same[1].items() if k != "settings"}
-                record["reused_from"] = f"table1.json|{same[0]}"
-                print(f"[{key}] the same run is table1.json's {same[0]!r}: reused", flush=True)
+            record = table1.reusable(settings)
+            if record:
+                print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
                 record = run_cell(algo, config, args.seeds, args.episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True))
             store.put(key, settings, record)
