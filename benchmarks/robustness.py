@@ -70,7 +70,23 @@ VARIANTS: dict[str, dict] = {
     # the same with a looser bound: on Acrobot max_kl_refit meets both batches' targets but its
     # seeds 0-9 mean (-83.86) is below the unbounded -81.96
     "max_kl_refit_0.02": {"max_kl": 0.02, "max_kl_refit": True},
+    # today's defaults after the OGB search became one matrix product with a tie tolerance
+    # (issue 19, e458f96): the same settings as "baseline", measured again on the new code
+    "search_matmul": {},
+    # HVAC: start the rule actor from the rule-based controller fitted by supervised OGB on the
+    # calendar features it reads (5 rules, 19 parameters, its action on 100% of a year's states:
+    # `nsac imitate --env ENV --controller rbc --rules 2 --max-states 2048 --features
+    # month,day_of_month,hour --out benchmarks/results/hvac_policies/ENV_rbc.json`), each step within
+    # a KL of 0.01; "{env}" is the cell's env. Run with --total-steps: the 3-seed screen drifted
+    # away from the RBC with more years (hvac_start_ablation.md)
+    "rbc_start": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
+                  "max_kl_refit": True},
 }
+
+
+def variant_overrides(variant: str, env_id: str) -> dict:
+    """The config overrides of ``variant`` for ``env_id`` (``{env}`` in a string value is the env)."""
+    return {k: v.format(env=env_id) if isinstance(v, str) else v for k, v in VARIANTS[variant].items()}
 BATCHES = (0, 100)
 SEEDS = 10
 HVAC_EPISODES = 5  # one-year greedy episodes per seed, as Table 1
@@ -248,7 +264,8 @@ def main(argv=None) -> int:
                 print(f"[{key}] measured", flush=True)
     for env_id in [] if args.report_only or args.diagnose or args.controllers else args.envs:
         episodes = HVAC_EPISODES if env_id.startswith("HVAC") else args.episodes
-        config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id], **VARIANTS[args.variant])
+        config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id],
+                             **variant_overrides(args.variant, env_id))
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
         for base in args.batches:
             key = f"{label}|{env_id}|{base}"
