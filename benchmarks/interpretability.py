@@ -166,12 +166,15 @@ def pareto_points(env: str, report: dict | None) -> list[dict]:
                                      f"{c['env_steps_per_seed'] // 1000}k steps",
                            "parameters": c["parameters_mean"], "return": c["return_mean"], "seeds": c["seeds"],
                            "source": f"rule_count.json {key}"})
-    pruned = RESULTS / "prune" / f"{env}.json"
-    if pruned.exists():
+    # benchmarks/prune.py's batches: <env>.json (the saved policies) and <env>@TAG.json (--tag)
+    folder = RESULTS / "prune"
+    for pruned in [p for p in [folder / f"{env}.json"] if p.exists()] + sorted(folder.glob(f"{env}@*.json")):
+        tag = pruned.stem.partition("@")[2]
         rows = json.loads(pruned.read_text()).values()
-        points.append({"family": "pruned (from saved)", "parameters": float(np.mean([r["parameters_after"] for r in rows])),
+        points.append({"family": f"pruned ({tag or 'from saved'})",
+                       "parameters": float(np.mean([r["parameters_after"] for r in rows])),
                        "return": float(np.mean([r["holdout_after"] for r in rows])), "seeds": len(rows),
-                       "source": f"prune/{env}.json (held-out episodes)"})
+                       "source": f"prune/{pruned.name} (held-out episodes)"})
     if env in SYMPOL_PUBLISHED:
         nodes, ret = SYMPOL_PUBLISHED[env]
         points.append({"family": "SYMPOL (published, nodes)", "parameters": nodes, "return": ret, "seeds": None,

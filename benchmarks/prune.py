@@ -17,13 +17,17 @@ the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by defaul
 return is the exact expected return (``nsac prune`` measures it so), and the held-out columns repeat
 it. ``--max-block`` is ``nsac prune``'s (several rules per measurement). Writes
 ``benchmarks/results/prune/<env>.json`` (per seed) and ``<env>.md``, and the pruned policies
-``<env>/policy_seed*.json``. Rerunning skips a stored seed only when it pruned the same policy
-file with the same ``--max-block``; rows of another ``--policies`` folder are dropped.
+``<env>/policy_seed*.json`` (with ``--tag T``: ``<env>@T.json``, ``<env>@T.md`` and ``<env>@T/``, so a
+second batch of policies, e.g. of another training variant, is kept beside the first). Rerunning
+skips a stored seed only when it pruned the same policy file with the same ``--max-block``; rows
+of another ``--policies`` folder are dropped.
 
     .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 100] [--max-seeds N]
     .venv/bin/python benchmarks/prune.py --env Blackjack-v1 --policies benchmarks/results/policies/Blackjack-v1
     .venv/bin/python benchmarks/prune.py --env HVAC-5Zone-v0 --max-block 32 \
         --policies benchmarks/results/robustness/baseline/HVAC-5Zone-v0/seed0
+    .venv/bin/python benchmarks/prune.py --env HVAC-5Zone-v0 --max-block 32 --tag rbc_start \
+        --policies benchmarks/results/robustness/rbc_start@35040/HVAC-5Zone-v0/seed0
 """
 
 from __future__ import annotations
@@ -101,12 +105,16 @@ def main() -> None:
     ap.add_argument("--max-seeds", type=int, default=None, help="prune only the first N saved policies")
     ap.add_argument("--policies", type=Path, default=None,
                     help="folder of policy_seed*.json (default: benchmarks/results/classic_control/<env>)")
+    ap.add_argument("--tag", default="", help="name of this batch of policies: results go to <env>@TAG.{json,md}")
     args = ap.parse_args()
+    if args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag):
+        ap.exit(2, f"prune.py: --tag: letters, digits, '_', '.' and '-' only, got {args.tag!r}\n")
     default_episodes, default_holdout = EPISODES.get(args.env, (100, 100))
     args.episodes, args.holdout = args.episodes or default_episodes, args.holdout or default_holdout
     out = RESULTS / "prune"
-    (out / args.env).mkdir(parents=True, exist_ok=True)
-    store = out / f"{args.env}.json"
+    name = args.env + (f"@{args.tag}" if args.tag else "")
+    (out / name).mkdir(parents=True, exist_ok=True)
+    store = out / f"{name}.json"
     rows = json.loads(store.read_text()) if store.exists() else {}
     source = args.policies or RESULTS / "classic_control" / args.env
     paths = sorted(source.glob("policy_seed*.json"), key=lambda p: int(re.search(r"seed(\d+)", p.name).group(1)))
@@ -121,14 +129,14 @@ def main() -> None:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
             continue
-        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / args.env / path.name, args.max_block)
+        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / name / path.name, args.max_block)
         r = rows[seed]
         print(f"seed {seed}: {r['parameters_before']} -> {r['parameters_after']} parameters, return "
               f"{r['return_before']:.4f} -> {r['return_after']:.4f} (held out {r['holdout_before']:.4f} -> {r['holdout_after']:.4f})",
               flush=True)
         write_json_atomic(store, rows)
     text = table(args.env, rows, args.episodes, args.holdout)
-    write_text_atomic(out / f"{args.env}.md", text)
+    write_text_atomic(out / f"{name}.md", text)
     print(text)
 
 
