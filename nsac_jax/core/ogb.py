@@ -8,9 +8,9 @@ candidate refinement of a rule is scored from the sums ``sum_{i in q} [g_perp_i,
 all of them at once are one matrix product: the candidates' 0/1 tests on the samples
 (``candidate_tests``, ``[n, d*T*2]``, built once per search) times the statistic rows of the
 samples in the rule's extent (``[n, 1+1+K]``). That product replaces a per-feature sort and
-prefix sweep: on a 2-core CPU it is about 25x faster at n = 100,000 (the sweep's gathers and
-cumulative sums cost more than the product's extra flops), it needs no sorted thresholds, and it
-holds ``n * d * T * 2`` numbers (the sweep held ``n * d * (K + 2)``).
+prefix sweep of cumulative sums, whose gathers cost more on a CPU than the product's extra flops
+(a whole supervised fit of 12 rules at n = 100,000 went from 6.0 s to 4.2 s); it needs no sorted
+thresholds, and it holds ``n * d * T * 2`` numbers (the sweep held ``n * d * (K + 2)``).
 
 **Several outputs, one rule (a shared rule basis).** When one new rule ``q`` enters every output
 ``a = 1..A`` (with its own weight ``v_a``) and the current rules are shared too, the gradient is
@@ -24,7 +24,7 @@ column of ``G_perp`` is orthogonal to the shared span, so ``G_perp^T q_perp = G_
 square root, with ``eps`` added to the denominator, is the objective; with ``A = 1`` it is
 exactly ``|g_perp . q| / (||q_perp|| + eps)`` (the single-output code path computes ``|.|``, not
 ``sqrt((.)^2)``). Its statistics are the per-column sums ``sum_{i in q} G_perp[i, :]``: the
-prefix sweep runs over ``A`` gradient columns instead of one.
+matrix product runs over ``A`` gradient columns instead of one.
 """
 
 from __future__ import annotations
