@@ -224,7 +224,8 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
         best = first_best(scores, rank)
         # strictly better beyond rounding: a refinement tied with its parent (same projected
         # extent) does not lengthen the rule
-        improves = scores[best] > conj.score + tie_tolerance(scores.dtype) * jnp.abs(conj.score)
+        margin = tie_tolerance(scores.dtype) * jnp.abs(conj.score)
+        improves = scores[best] > conj.score + jnp.where(jnp.isfinite(margin), margin, 0.0)
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
             features=conj.features.at[c].set(jnp.where(improves, feature, 0)),
