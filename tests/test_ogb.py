@@ -474,3 +474,16 @@ def test_candidate_rank_counts_only_samples_with_weight():
     props = jax.device_get(_qcut(jnp.asarray(x)))
     got = np.asarray(ogb.candidate_rank(ogb.candidate_tests(jnp.asarray(x), props), jnp.asarray(valid)))
     np.testing.assert_array_equal(got, brute_rank(x[valid], props))
+
+
+def test_first_best_treats_rounding_gaps_as_ties():
+    """Objectives within tie_tolerance (32 eps, relative) of the best go to the lowest rank; a
+    larger gap does not; all -inf (no valid candidate) gives the lowest rank, no NaN."""
+    tol = ogb.tie_tolerance(np.float32)
+    assert tol == pytest.approx(32 * np.finfo(np.float32).eps)
+    rank = jnp.array([1, 0, 2], jnp.int32)
+    near = jnp.array([2.0, 2.0 * (1 - tol / 4), 1.0], jnp.float32)
+    far = jnp.array([2.0, 2.0 * (1 - 4 * tol), 1.0], jnp.float32)
+    assert int(ogb.first_best(near, rank)) == 1
+    assert int(ogb.first_best(far, rank)) == 0
+    assert int(ogb.first_best(jnp.full(3, -jnp.inf, jnp.float32), rank)) == 1
