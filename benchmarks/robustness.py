@@ -70,9 +70,6 @@ VARIANTS: dict[str, dict] = {
     # the same with a looser bound: on Acrobot max_kl_refit meets both batches' targets but its
     # seeds 0-9 mean (-83.86) is below the unbounded -81.96
     "max_kl_refit_0.02": {"max_kl": 0.02, "max_kl_refit": True},
-    # today's defaults after the OGB search became one matrix product with a tie tolerance
-    # (issue 19, e458f96): the same settings as "baseline", measured again on the new code
-    "search_matmul": {},
     # HVAC: start the rule actor from the rule-based controller fitted by supervised OGB on the
     # calendar features it reads (5 rules, 19 parameters, its action on 100% of a year's states:
     # `nsac imitate --env ENV --controller rbc --rules 2 --max-states 2048 --features

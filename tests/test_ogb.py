@@ -106,7 +106,7 @@ def _jitted():
         return basis, ogb.project_off(basis, g)
 
     def scores(extent, g_perp, basis, x, props):
-        return ogb.refinement_scores(extent, g_perp, basis, ogb.candidate_tests(x, props), props, EPS)
+        return ogb.refinement_scores(extent, g_perp, basis, ogb.sort_batch(x), props, EPS)
 
     def greedy(x, g_perp, basis, props):
         return ogb.greedy_search(ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C))
@@ -463,7 +463,7 @@ def test_candidate_rank_orders_by_support_then_position():
     rng = np.random.default_rng(4)
     x = np.round(rng.standard_normal((N, D)), 1)
     props = jax.device_get(_qcut(jnp.asarray(x)))
-    got = np.asarray(ogb.candidate_rank(ogb.candidate_tests(jnp.asarray(x), props), jnp.ones(N, bool)))
+    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.ones(N, bool)))
     np.testing.assert_array_equal(got, brute_rank(x, props))
 
 
@@ -472,18 +472,5 @@ def test_candidate_rank_counts_only_samples_with_weight():
     x = np.round(rng.standard_normal((N, D)), 1)
     valid = rng.uniform(size=N) < 0.6
     props = jax.device_get(_qcut(jnp.asarray(x)))
-    got = np.asarray(ogb.candidate_rank(ogb.candidate_tests(jnp.asarray(x), props), jnp.asarray(valid)))
+    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.asarray(valid)))
     np.testing.assert_array_equal(got, brute_rank(x[valid], props))
-
-
-def test_first_best_treats_rounding_gaps_as_ties():
-    """Objectives within tie_tolerance (32 eps, relative) of the best go to the lowest rank; a
-    larger gap does not; all -inf (no valid candidate) gives the lowest rank, no NaN."""
-    tol = ogb.tie_tolerance(np.float32)
-    assert tol == pytest.approx(32 * np.finfo(np.float32).eps)
-    rank = jnp.array([1, 0, 2], jnp.int32)
-    near = jnp.array([2.0, 2.0 * (1 - tol / 4), 1.0], jnp.float32)
-    far = jnp.array([2.0, 2.0 * (1 - 4 * tol), 1.0], jnp.float32)
-    assert int(ogb.first_best(near, rank)) == 1
-    assert int(ogb.first_best(far, rank)) == 0
-    assert int(ogb.first_best(jnp.full(3, -jnp.inf, jnp.float32), rank)) == 1

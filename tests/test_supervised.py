@@ -18,10 +18,11 @@ from nsac_jax.core.supervised import RuleModel, make_fit
 from nsac_jax.util.compat import enable_x64
 
 # (seed, n, d) where fastogb's greedy path meets no exact tie between different projected
-# extents (fastogb spec, section 10): both losses on the first list, squared loss only on the
-# second, logistic only on the third. Near-ties inside the greedy conjunction search may still
-# break either way (it depends on summation order and the CPU's rounding); the test checks that
-# where the paths part the two picks tie, and compares the paths up to there.
+# extents (fastogb spec, section 10), so the paths must agree to rounding: both losses on the
+# first list, squared loss only on the second, logistic only on the third. Whether a near-tie
+# inside the greedy conjunction search breaks the same way depends on the CPU's rounding: on an
+# AMD EPYC without AVX-512, (0, 1000, 4) squared parts at rule 7 (both valid greedy paths; ours
+# reaches risk 1.0758 there, fastogb 1.1033), so that case is logistic only.
 BOTH_LOSSES = [(0, 2000, 6), (1, 1000, 4), (1, 5000, 8), (2, 1000, 4), (2, 2000, 6),
                (2, 10000, 10), (3, 10000, 10)]
 LOGISTIC_ONLY = [(0, 1000, 4)]
@@ -63,32 +64,8 @@ def _fastogb_extents(model, x: np.ndarray) -> np.ndarray:
     return np.stack(columns, 1)
 
 
-def _reference_objective(extents: np.ndarray, q: np.ndarray, y: np.ndarray, loss: str, eps: float = 1e-4) -> float:
-    """OGB's objective ``|g_perp . q| / (||q_perp|| + eps)`` of a 0/1 rule ``q`` [n] after the rules
-    ``extents`` [n, k], in numpy float64: the gradient of the summed loss at the refit weights
-    (reg 1: exact for squared loss, scipy's BFGS for logistic), projected off their span."""
-    from scipy.optimize import minimize
-
-    k = extents.shape[1]
-    if loss == "squared":
-        w = np.linalg.solve(2 * extents.T @ extents + np.eye(k), 2 * extents.T @ y)
-        g = -2 * (y - extents @ w)
-    else:
-        objective = lambda v: np.sum(np.logaddexp(0, -y * (extents @ v))) + 0.5 * v @ v  # noqa: E731
-        w = minimize(objective, np.zeros(k), method="BFGS", options={"gtol": 1e-12}).x
-        g = -y / (1 + np.exp(y * (extents @ w)))
-    basis = np.linalg.qr(extents)[0]
-    g_perp, q_perp = g - basis @ (basis.T @ g), q - basis @ (basis.T @ q)
-    return abs(g_perp @ q) / (np.linalg.norm(q_perp) + eps)
-
-
 @pytest.mark.parametrize("seed,n,d,loss", PARITY_CASES, ids=lambda v: str(v))
 def test_fastogb_parity(seed, n, d, loss):
-    """The same rules in the same order as fastogb, and the same risk path, up to the first rule
-    where the two pick different candidates, which must tie: structurally, or in objective to
-    within float64 rounding (1e-12 relative, by a numpy reference). Which of two tied candidates
-    wins depends on the order in which each sums its statistics (fastogb sweeps sorted samples,
-    we multiply matrices), and the paths part there."""
     pytest.importorskip("fastogb")
     x, y_sq, y_log = make_data(n, d, seed)
     y = y_sq if loss == "squared" else y_log
@@ -97,25 +74,21 @@ def test_fastogb_parity(seed, n, d, loss):
     ref = fastogb_fit(x, y, loss, NUM_RULES, 1.0)
     ref_risk = np.asarray(ref.loss_history_)
     assert ref_risk.shape == (NUM_RULES,) and ours.risk_path.shape == (NUM_RULES,)
+    rel = np.abs(ours.risk_path - ref_risk) / np.abs(ref_risk)
+    assert np.max(rel) < 1e-6, (rel, ours.risk_path, ref_risk)
+    # Same rules in the same order, compared by their extents on the training data.
     ours_ext, ref_ext = _our_extents(ours, x), _fastogb_extents(ref, x)
     assert ours_ext.shape == ref_ext.shape
-    agree = NUM_RULES
     for k in range(NUM_RULES):
         if np.array_equal(ours_ext[:, k], ref_ext[:, k]):
             continue
-        # The first k rules are the same, so both searches saw the same gradient: the two picks
-        # must tie, structurally (extents differing by a vector in the earlier rules' span: the
-        # same span, though the ridge penalty then refits it differently) or numerically.
+        # Only a structural tie may separate the two (fastogb spec, section 10): the extents
+        # differ by a vector in the span of the earlier rules, so both candidates had the same
+        # projected extent and the same objective, and the spans stay equal.
         diff = ours_ext[:, k].astype(float) - ref_ext[:, k]
         earlier = ref_ext[:, :k].astype(float)
         residual = diff - earlier @ np.linalg.lstsq(earlier, diff, rcond=None)[0]
-        if np.linalg.norm(residual) >= 1e-8 * np.sqrt(n):
-            mine, theirs = (_reference_objective(earlier, e[:, k].astype(float), y, loss) for e in (ours_ext, ref_ext))
-            assert abs(mine - theirs) <= 1e-12 * theirs, f"rule {k}: objective {mine!r} against fastogb's {theirs!r}"
-        agree = k
-        break
-    rel = np.abs(ours.risk_path - ref_risk)[:agree] / np.abs(ref_risk[:agree])
-    assert agree >= 3 and np.max(rel) < 1e-6, (agree, rel, ours.risk_path, ref_risk)
+        assert np.linalg.norm(residual) < 1e-8 * np.sqrt(n), f"rule {k} has a different extent"
     ref_w = np.array([r.y for r in ref.rules_])
     ours_w = np.asarray(ours.ensemble.weights)[0]
     if np.array_equal(ours_ext, ref_ext):

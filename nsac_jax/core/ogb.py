@@ -4,13 +4,7 @@ For a gradient ``g [n]`` and the current rules' outputs, the best new rule maxim
 ``|g_perp . q| / (||q_perp|| + eps)``, ``_perp`` meaning projected off the span of the current
 rules' outputs (held as an orthonormal basis ``B [n, K]``). For binary ``q``,
 ``||q_perp||^2 = |q| - ||B^T q||^2`` and ``g_perp . q = sum_{i in q} g_perp_i``, so every
-candidate refinement of a rule is scored from the sums ``sum_{i in q} [g_perp_i, 1, B_i]``, and
-all of them at once are one matrix product: the candidates' 0/1 tests on the samples
-(``candidate_tests``, ``[n, d*T*2]``, built once per search) times the statistic rows of the
-samples in the rule's extent (``[n, 1+1+K]``). That product replaces a per-feature sort and
-prefix sweep of cumulative sums, whose gathers cost more on a CPU than the product's extra flops
-(a whole supervised fit of 12 rules at n = 100,000 went from 6.0 s to 4.2 s); it needs no sorted
-thresholds, and it holds ``n * d * T * 2`` numbers (the sweep held ``n * d * (K + 2)``).
+threshold of one (feature, direction) is scored by one sorted prefix sweep of cumulative sums.
 
 **Several outputs, one rule (a shared rule basis).** When one new rule ``q`` enters every output
 ``a = 1..A`` (with its own weight ``v_a``) and the current rules are shared too, the gradient is
@@ -24,7 +18,7 @@ column of ``G_perp`` is orthogonal to the shared span, so ``G_perp^T q_perp = G_
 square root, with ``eps`` added to the denominator, is the objective; with ``A = 1`` it is
 exactly ``|g_perp . q| / (||q_perp|| + eps)`` (the single-output code path computes ``|.|``, not
 ``sqrt((.)^2)``). Its statistics are the per-column sums ``sum_{i in q} G_perp[i, :]``: the
-matrix product runs over ``A`` gradient columns instead of one.
+prefix sweep runs over ``A`` gradient columns instead of one.
 """
 
 from __future__ import annotations
@@ -84,13 +78,20 @@ def project_off(basis: jax.Array, v: jax.Array) -> jax.Array:
     return v
 
 
-def candidate_tests(x: jax.Array, props: Propositions) -> jax.Array:
-    """Every candidate proposition's 0/1 test on every sample: x [n, d] -> [n, d*T*2] in x's
-    dtype, flat over [d, T, 2] (last axis: ``x_j <= t``, ``x_j >= t``), the order of
-    ``refinement_scores``' scores."""
-    t = props.thresholds[None].astype(x.dtype)
-    tests = jnp.stack([x[:, :, None] <= t, x[:, :, None] >= t], axis=-1)
-    return tests.reshape(x.shape[0], -1).astype(x.dtype)
+@struct.dataclass
+class SortedBatch:
+    """Per-feature sort of a batch, reused by every step of a search.
+
+    order [d, n] int32 sample indices by increasing value; sorted_x [d, n].
+    """
+
+    order: jax.Array
+    sorted_x: jax.Array
+
+
+def sort_batch(x: jax.Array) -> SortedBatch:
+    order = jnp.argsort(x, axis=0).T.astype(jnp.int32)
+    return SortedBatch(order, jnp.take_along_axis(x.T, order, axis=1))
 
 
 def gradient_columns(g_perp: jax.Array) -> jax.Array:
@@ -122,48 +123,55 @@ def refinement_scores(
     extent: jax.Array,
     g_perp: jax.Array,
     basis: jax.Array,
-    tests: jax.Array,
+    batch: SortedBatch,
     props: Propositions,
     eps: float,
 ) -> jax.Array:
     """Objective of ``extent & (x_j <= t)`` and ``extent & (x_j >= t)`` for every candidate.
 
-    extent [n] 0/1, g_perp [n] (or [n, A]: the multi-output objective), basis [n, K], tests
-    [n, d*T*2] (``candidate_tests``) -> scores [d, T, 2] (last axis: <=, >=), from the sums of the
-    statistics ``[G_perp columns (M), 1, B (K)]`` over each candidate's samples in the extent.
+    extent [n] 0/1, g_perp [n] (or [n, A]: the multi-output objective), basis [n, K] -> scores
+    [d, T, 2] (last axis: <=, >=), by one prefix sweep per feature over the statistics
+    ``[G_perp columns (M), 1, B (K)]``.
     """
     g = gradient_columns(g_perp)
     m = g.shape[1]
-    rows = extent[:, None] * jnp.concatenate([g, jnp.ones((g.shape[0], 1), g.dtype), basis], 1)
-    sums = jnp.einsum("nc,ns->cs", tests, rows, precision=jax.lax.Precision.HIGHEST)  # [d*T*2, M+1+K]
-    valid = jnp.stack([props.le_valid, props.ge_valid], axis=-1).reshape(-1)
-    scores = _objective(sums[:, :m], sums[:, m], sums[:, m + 1:], eps, jnp.sum(extent))
-    return jnp.where(valid, scores, -jnp.inf).reshape(props.thresholds.shape + (2,))
+
+    def per_feature(order, sorted_x, thresholds, le_valid, ge_valid):
+        e = extent[order]
+        stats = jnp.concatenate([e[:, None] * g[order], e[:, None], e[:, None] * basis[order]], 1)
+        prefix = jnp.concatenate([jnp.zeros((1, stats.shape[1]), stats.dtype), jnp.cumsum(stats, 0)])
+        total = prefix[-1]
+        parent = total[m]
+        le = prefix[jnp.searchsorted(sorted_x, thresholds, side="right")]  # [T, M+1+K]
+        ge = total - prefix[jnp.searchsorted(sorted_x, thresholds, side="left")]
+        s_le = jnp.where(le_valid, _objective(le[:, :m], le[:, m], le[:, m + 1:], eps, parent), -jnp.inf)
+        s_ge = jnp.where(ge_valid, _objective(ge[:, :m], ge[:, m], ge[:, m + 1:], eps, parent), -jnp.inf)
+        return jnp.stack([s_le, s_ge], axis=-1)
+
+    return jax.vmap(per_feature)(
+        batch.order, batch.sorted_x, props.thresholds, props.le_valid, props.ge_valid
+    )
 
 
-def candidate_rank(tests: jax.Array, valid: jax.Array) -> jax.Array:
+def candidate_rank(batch: SortedBatch, props: Propositions, valid: jax.Array) -> jax.Array:
     """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
-    samples first, then (feature, threshold, <= before >=) order, as in the reference code.
-    tests [n, d*T*2] (``candidate_tests``)."""
-    support = jnp.sum(tests * valid[:, None].astype(tests.dtype), axis=0)
-    order = jnp.argsort(support, stable=True)
+    samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
+
+    def supports(order, sorted_x, thresholds):
+        counted = jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(valid[order].astype(jnp.int32))])
+        le = counted[jnp.searchsorted(sorted_x, thresholds, side="right")]
+        ge = counted[-1] - counted[jnp.searchsorted(sorted_x, thresholds, side="left")]
+        return jnp.stack([le, ge], -1)
+
+    support = jax.vmap(supports)(batch.order, batch.sorted_x, props.thresholds)
+    order = jnp.argsort(support.reshape(-1), stable=True)
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
 
-def tie_tolerance(dtype) -> float:
-    """Relative gap below which two objective values count as tied: ``32 eps`` (7e-15 in float64,
-    4e-6 in float32). Two candidates whose projected extents are equal (a structural tie: their
-    extents differ by a vector in the current rules' span) have equal objectives in exact
-    arithmetic, but their sums run over different samples, so they round apart by a few eps."""
-    return float(32.0 * np.finfo(dtype).eps)
-
-
 def first_best(scores: jax.Array, rank: jax.Array) -> jax.Array:
-    """Index of the maximum of ``scores`` [m], ties (within ``tie_tolerance``, relative) to the
-    lowest ``rank`` [m]."""
+    """Index of the maximum of ``scores`` [m], ties to the lowest ``rank`` [m]."""
     best = jnp.max(scores)
-    tied = scores >= best - tie_tolerance(scores.dtype) * jnp.abs(best)
-    return jnp.argmin(jnp.where(tied, rank, jnp.iinfo(rank.dtype).max))
+    return jnp.argmin(jnp.where(scores == best, rank, jnp.iinfo(rank.dtype).max))
 
 
 def _decode(flat_index, props: Propositions):
@@ -210,9 +218,9 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     max_conditions, eps = problem.max_conditions, problem.eps
-    tests = candidate_tests(x, props)
+    batch = sort_batch(x)
     start = (weight > 0).astype(x.dtype)
-    rank = candidate_rank(tests, weight > 0)
+    rank = candidate_rank(batch, props, weight > 0)
 
     def searching(carry):
         c, _, _, stopped = carry
@@ -220,12 +228,9 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry):
         c, extent, conj, _ = carry
-        scores = refinement_scores(extent, g_perp, basis, tests, props, eps).reshape(-1)
+        scores = refinement_scores(extent, g_perp, basis, batch, props, eps).reshape(-1)
         best = first_best(scores, rank)
-        # strictly better beyond rounding: a refinement tied with its parent (same projected
-        # extent) does not lengthen the rule
-        margin = tie_tolerance(scores.dtype) * jnp.abs(conj.score)
-        improves = scores[best] > conj.score + jnp.where(jnp.isfinite(margin), margin, 0.0)
+        improves = scores[best] > conj.score
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
             features=conj.features.at[c].set(jnp.where(improves, feature, 0)),
@@ -256,7 +261,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     eps, width, c_max = problem.eps, problem.beam_width, problem.max_conditions
-    tests = candidate_tests(x, props)
+    batch = sort_batch(x)
     start = (weight > 0).astype(x.dtype)
     beam_extent = jnp.tile(start, (width, 1))
     empty = Conjunction(
@@ -271,7 +276,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry, c):
         extents, beam, alive, best = carry
-        scores = jax.vmap(lambda e: refinement_scores(e, g_perp, basis, tests, props, eps))(extents)
+        scores = jax.vmap(lambda e: refinement_scores(e, g_perp, basis, batch, props, eps))(extents)
         scores = jnp.where(alive[:, None, None, None], scores, -jnp.inf).reshape(-1)
         top_scores, top = jax.lax.top_k(scores, width)
         parent, candidate = jnp.divmod(top, scores.shape[0] // width)
