@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.bench_common import Store
+from benchmarks.prune import batch_stores
 from benchmarks.rule_count import PARAMETER_TARGETS, RETURN_TARGETS
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.util.files import write_json_atomic, write_text_atomic
@@ -166,10 +167,7 @@ def pareto_points(env: str, report: dict | None) -> list[dict]:
                                      f"{c['env_steps_per_seed'] // 1000}k steps",
                            "parameters": c["parameters_mean"], "return": c["return_mean"], "seeds": c["seeds"],
                            "source": f"rule_count.json {key}"})
-    # benchmarks/prune.py's batches: <env>.json (the saved policies) and <env>@TAG.json (--tag)
-    folder = RESULTS / "prune"
-    for pruned in [p for p in [folder / f"{env}.json"] if p.exists()] + sorted(folder.glob(f"{env}@*.json")):
-        tag = pruned.stem.partition("@")[2]
+    for tag, pruned in batch_stores(RESULTS / "prune", env):
         rows = json.loads(pruned.read_text()).values()
         points.append({"family": f"pruned ({tag or 'from saved'})",
                        "parameters": float(np.mean([r["parameters_after"] for r in rows])),

@@ -55,6 +55,17 @@ TARGETS = {"CartPole-v1": (495.0, 25), "Acrobot-v1": (-85.0, 50), "MountainCar-v
 EPISODES = {"HVAC-1Zone-v0": (1, 5), "HVAC-5Zone-v0": (1, 5)}
 
 
+def batch_name(env: str, tag: str = "") -> str:
+    """The file stem of one batch of pruned policies: ``<env>``, or ``<env>@<tag>`` (``--tag``)."""
+    return env + (f"@{tag}" if tag else "")
+
+
+def batch_stores(folder: Path, env: str) -> list[tuple[str, Path]]:
+    """Every batch of ``env`` stored in ``folder`` as ``(tag, path)``, the untagged one ("") first."""
+    untagged = [("", path) for path in [folder / f"{batch_name(env)}.json"] if path.exists()]
+    return untagged + [(path.stem.partition("@")[2], path) for path in sorted(folder.glob(f"{env}@*.json"))]
+
+
 def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
 
@@ -112,7 +123,7 @@ def main() -> None:
     default_episodes, default_holdout = EPISODES.get(args.env, (100, 100))
     args.episodes, args.holdout = args.episodes or default_episodes, args.holdout or default_holdout
     out = RESULTS / "prune"
-    name = args.env + (f"@{args.tag}" if args.tag else "")
+    name = batch_name(args.env, args.tag)
     (out / name).mkdir(parents=True, exist_ok=True)
     store = out / f"{name}.json"
     rows = json.loads(store.read_text()) if store.exists() else {}

@@ -80,13 +80,14 @@ VARIANTS: dict[str, dict] = {
                   "max_kl_refit": True},
 }
 
+BATCHES = (0, 100)
+SEEDS = 10
+HVAC_EPISODES = 5  # one-year greedy episodes per seed, as Table 1
+
 
 def variant_overrides(variant: str, env_id: str) -> dict:
     """The config overrides of ``variant`` for ``env_id`` (``{env}`` in a string value is the env)."""
     return {k: v.format(env=env_id) if isinstance(v, str) else v for k, v in VARIANTS[variant].items()}
-BATCHES = (0, 100)
-SEEDS = 10
-HVAC_EPISODES = 5  # one-year greedy episodes per seed, as Table 1
 
 
 def targets(env_id: str) -> tuple[float | None, float | None]:

@@ -62,3 +62,15 @@ def test_trees_benchmark_reuses_the_table1_cell_of_the_same_run(tmp_path, monkey
     assert "| -80 | 78.6 | -2.00 | -18.1 |" in row and "| -83.00 |" in row  # published, differences, worst seed
     with pytest.raises(AssertionError, match="trained although"):  # a 3-seed run is not the 2-seed cell
         trees.main(["--envs", "Acrobot-v1", "--algos", "sympol", "--seeds", "3"])
+
+
+def test_prune_batches_are_found_by_env_and_tag(tmp_path):
+    from benchmarks.prune import batch_name, batch_stores
+
+    for stem in (batch_name("HVAC-5Zone-v0"), batch_name("HVAC-5Zone-v0", "rbc_start"), "HVAC-5Zone-v0@a",
+                 batch_name("HVAC-1Zone-v0", "rbc_start")):
+        (tmp_path / f"{stem}.json").write_text("{}")
+    assert batch_stores(tmp_path, "HVAC-5Zone-v0") == [
+        ("", tmp_path / "HVAC-5Zone-v0.json"), ("a", tmp_path / "HVAC-5Zone-v0@a.json"),
+        ("rbc_start", tmp_path / "HVAC-5Zone-v0@rbc_start.json")]
+    assert batch_stores(tmp_path, "CartPole-v1") == []
