@@ -19,7 +19,7 @@ import argparse
 import io
 import time
 
-from benchmarks.bench_common import RESULTS, Store, fmt, make_config, run_cell
+from benchmarks.bench_common import RESULTS, Store, add_any_code_flag, fmt, make_config, run_cell
 from nsac_jax.util.files import write_bytes_atomic, write_text_atomic
 
 ENV = "CartPole-v1"
@@ -69,6 +69,7 @@ def main(argv=None) -> int:
     parser.add_argument("--total-steps", type=int, default=None, help="env steps per seed (default 500000; --quick 16384)")
     parser.add_argument("--warm-steps", type=int, default=None, help="warm-start env steps (default 50000; --quick 4096)")
     parser.add_argument("--episodes", type=int, default=None, help="greedy episodes per seed (default 100; --quick 10)")
+    add_any_code_flag(parser)
     args = parser.parse_args(argv)
     q = args.quick
     seeds = args.seeds or (2 if q else 5)
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
     episodes = args.episodes or (10 if q else 100)
     rules = QUICK_RULES if q else RULES
     name = "ablation_quick" if q else "ablation"
-    store = Store(RESULTS / f"{name}.json")
+    store = Store(RESULTS / f"{name}.json", args.any_code)
     started = time.perf_counter()
     for key, overrides in variants(rules, warm).items():
         settings = {"seeds": seeds, "total_steps": total, "episodes": episodes, **overrides}

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import ast
 import fcntl
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -19,6 +21,31 @@ from nsac_jax.running.runner import evaluate_states, policy_complexity, run_trai
 from nsac_jax.util.files import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
+CODE_ROOTS = (Path(__file__).parents[1] / "nsac_jax", Path(__file__).parents[1] / "envs")
+
+
+def code_fingerprint(roots=CODE_ROOTS) -> str:
+    """16 hex digits of sha256 over the code that produces a cell's figures: every ``.py`` file under
+    ``roots`` (the package and the envs), by path and parsed, docstrings dropped. Comments never reach
+    the AST, so an edit of prose keeps the fingerprint and any edit of code changes it."""
+    digest = hashlib.sha256()
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                body = getattr(node, "body", None)
+                if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                        and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+                    node.body = body[1:] or [ast.Pass()]
+            digest.update(f"{path.relative_to(root.parent).as_posix()}\0{ast.dump(tree)}\0".encode())
+    return digest.hexdigest()[:16]
+
+
+def add_any_code_flag(parser) -> None:
+    """The ``--any-code`` flag of every script that keeps a :class:`Store`."""
+    parser.add_argument("--any-code", action="store_true",
+                        help="reuse stored cells whatever code produced them (default: only cells of the current "
+                             "code's fingerprint; cells stored before fingerprints count as other code)")
 
 
 def register_short_hvac(num_days: int) -> dict[str, str]:
@@ -104,13 +131,19 @@ def batch_settings(seeds: int, base_seed: int, episodes: int, config) -> dict:
 
 
 class Store:
-    """Cells in one JSON file; a cell is reused when its ``settings`` match (resumable runs).
+    """Cells in one JSON file; a cell is reused when its ``settings`` match and it was produced by
+    the current code (resumable runs). Each cell records ``code``, the :func:`code_fingerprint` of the
+    code that produced it, so that after a numeric change the old cells are rerun, not reused as
+    "done already"; ``any_code=True`` reuses them anyway (e.g. after a change known not to move a
+    figure). Reports read every cell, whatever its code.
 
     Writes re-read the file under an exclusive lock and change only their own key, so two
     benchmark processes filling different cells of one file do not drop each other's cells."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, any_code: bool = False):
         self.path = path
+        self.code = code_fingerprint()
+        self.any_code = any_code
         self.data = self._read()
 
     def _read(self) -> dict:
@@ -124,14 +157,18 @@ class Store:
             change(self.data)
             write_json_atomic(self.path, self.data)
 
+    def _same_run(self, cell: dict | None, settings: dict) -> bool:
+        return (cell is not None and cell.get("settings") == settings
+                and (self.any_code or cell.get("code") == self.code))
+
     def get(self, key: str, settings: dict) -> dict | None:
         cell = self.data["cells"].get(key)
-        return cell if cell is not None and cell.get("settings") == settings else None
+        return cell if self._same_run(cell, settings) else None
 
     def find(self, settings: dict) -> tuple[str, dict] | None:
-        """The first cell (key, record) whose settings equal ``settings``, whatever its key: another
+        """The first cell (key, record) of the same run as ``settings``, whatever its key: another
         benchmark's run of the very same training and evaluation (training is deterministic)."""
-        return next(((key, cell) for key, cell in self.data["cells"].items() if cell.get("settings") == settings), None)
+        return next(((key, cell) for key, cell in self.data["cells"].items() if self._same_run(cell, settings)), None)
 
     def reusable(self, settings: dict) -> dict | None:
         """The record of :meth:`find`'s cell, without its settings and marked ``reused_from``
@@ -143,7 +180,9 @@ class Store:
         return {**record, "reused_from": f"{self.path.name}|{same[0]}"}
 
     def put(self, key: str, settings: dict, record: dict) -> None:
-        self._update(lambda data: data["cells"].__setitem__(key, {**record, "settings": settings}))
+        """Store ``record`` under ``key`` with its settings and ``code``: the current code's fingerprint,
+        unless the record brings its own (a :meth:`reusable` cell keeps its producer's)."""
+        self._update(lambda data: data["cells"].__setitem__(key, {"code": self.code, **record, "settings": settings}))
 
     def meta(self, **values) -> None:
         self._update(lambda data: data.update(values))

@@ -38,7 +38,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-from bench_common import RESULTS, Store, batch_settings, fmt, make_config, run_cell
+from bench_common import RESULTS, Store, add_any_code_flag, batch_settings, fmt, make_config, run_cell
 from table1 import BUDGETS
 
 import envs
@@ -247,13 +247,14 @@ def main(argv=None) -> int:
     parser.add_argument("--diagnose", nargs="+", metavar="CELL", default=[],
                         help="print the per-seed diagnostics of cells VARIANT|ENV|BASE (from their curves.csv); "
                              "trains nothing")
+    add_any_code_flag(parser)
     args = parser.parse_args(argv)
     unknown = [e for e in args.envs if e not in ENVS]
     if unknown or args.variant not in VARIANTS:
         print(f"robustness.py: unknown {unknown or args.variant!r}; envs: {', '.join(ENVS)}; variants: {', '.join(VARIANTS)}",
               file=sys.stderr)
         return 2
-    store = Store(RESULTS / "robustness.json")
+    store = Store(RESULTS / "robustness.json", args.any_code)
     for env_id in args.envs if args.controllers else []:
         for base in args.batches:
             key, settings = f"controllers|{env_id}|{base}", {"seeds": SEEDS, "base_seed": base, "episodes": HVAC_EPISODES}

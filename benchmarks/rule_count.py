@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_common import Store, make_config, run_cell
+from benchmarks.bench_common import Store, add_any_code_flag, make_config, run_cell
 from nsac_jax.learning.config import NSACConfig
 from nsac_jax.util.files import write_text_atomic
 
@@ -74,8 +74,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--steps", type=int, default=None, help="env steps per seed (default: the env's preset)")
     ap.add_argument("--episodes", type=int, default=20, help="greedy episodes per seed (not Blackjack)")
+    add_any_code_flag(ap)
     args = ap.parse_args()
-    store = Store(STORE)
+    store = Store(STORE, args.any_code)
     steps = args.steps or NSACConfig(env=args.env).total_steps
     for conditions in args.conditions:
         for rules in args.rules:

@@ -45,6 +45,7 @@ import jax
 from benchmarks.bench_common import (
     RESULTS,
     Store,
+    add_any_code_flag,
     batch_settings,
     cell_settings,
     fmt,
@@ -231,6 +232,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=None, help="greedy evaluation episodes per seed (default 100; --quick 10)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"folder of the JSON and markdown files (default {RESULTS})")
     parser.add_argument("--report-only", action="store_true", help="rewrite the markdown from the JSON, train nothing")
+    add_any_code_flag(parser)
     args = parser.parse_args(argv)
     env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)
     unknown = [e for e in env_ids if e not in BUDGETS]
@@ -240,9 +242,9 @@ def main(argv=None) -> int:
     seeds = args.seeds or (2 if args.quick else 10)
     episodes = args.episodes or (10 if args.quick else 100)
     short_ids = register_short_hvac(QUICK_HVAC_DAYS) if args.quick else {}
-    store = Store(args.out / ("table1_quick.json" if args.quick else "table1.json"))
+    store = Store(args.out / ("table1_quick.json" if args.quick else "table1.json"), args.any_code)
     optimal_values(store, [e for e in env_ids if not args.quick or e == "Blackjack-v1"])
-    batches = Store(args.out / "robustness.json")  # benchmarks/robustness.py's batches, reused where one is the same run
+    batches = Store(args.out / "robustness.json", args.any_code)  # benchmarks/robustness.py's batches, reused where one is the same run
     started = time.perf_counter()
     for env_id in [] if args.report_only else env_ids:
         run_id = short_ids.get(env_id, env_id)

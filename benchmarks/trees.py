@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.bench_common import RESULTS, Store, cell_settings, fmt, make_config, run_cell
+from benchmarks.bench_common import RESULTS, Store, add_any_code_flag, cell_settings, fmt, make_config, run_cell
 from nsac_jax.util.files import write_text_atomic
 
 PUBLISHED = {  # (algo, env) -> (return, nodes), REFERENCE.md
@@ -65,12 +65,13 @@ def main(argv=None) -> int:
     parser.add_argument("--total-steps", type=int, default=1_000_000)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--report-only", action="store_true", help="rewrite trees.md from trees.json, train nothing")
+    add_any_code_flag(parser)
     args = parser.parse_args(argv)
     for name in ("seeds", "total_steps", "episodes"):
         if getattr(args, name) < 1:
             print(f"trees.py: --{name.replace('_', '-')}: expected an integer >= 1, got {getattr(args, name)}", file=sys.stderr)
             return 2
-    store, table1 = Store(RESULTS / "trees.json"), Store(RESULTS / "table1.json")
+    store, table1 = Store(RESULTS / "trees.json", args.any_code), Store(RESULTS / "table1.json", args.any_code)
     for env_id in [] if args.report_only else args.envs:
         for algo in args.algos:
             key = f"{env_id}|{algo}"

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from benchmarks.bench_common import Store
+from benchmarks.bench_common import Store, code_fingerprint
 
 
 def test_cells_are_reused_only_with_equal_settings(tmp_path):
@@ -74,3 +74,44 @@ def test_prune_batches_are_found_by_env_and_tag(tmp_path):
         ("", tmp_path / "HVAC-5Zone-v0.json"), ("a", tmp_path / "HVAC-5Zone-v0@a.json"),
         ("rbc_start", tmp_path / "HVAC-5Zone-v0@rbc_start.json")]
     assert batch_stores(tmp_path, "CartPole-v1") == []
+
+
+def test_cells_of_other_code_are_rerun_unless_any_code(tmp_path):
+    path = tmp_path / "t.json"
+    Store(path).put("a|nsac", {"seeds": 1}, {"return_mean": 1.0})
+    data = json.loads(path.read_text())
+    data["cells"]["b|nsac"] = {"return_mean": 2.0, "settings": {"seeds": 1}}  # stored before fingerprints
+    data["cells"]["c|nsac"] = {"return_mean": 3.0, "settings": {"seeds": 1}, "code": "0" * 16}  # other code
+    path.write_text(json.dumps(data))
+    store = Store(path)
+    assert data["cells"]["a|nsac"]["code"] == store.code
+    assert store.get("a|nsac", {"seeds": 1})["return_mean"] == 1.0
+    assert store.get("b|nsac", {"seeds": 1}) is None and store.get("c|nsac", {"seeds": 1}) is None
+    assert store.find({"seeds": 1})[0] == "a|nsac"
+    anyway = Store(path, any_code=True)
+    assert anyway.get("b|nsac", {"seeds": 1})["return_mean"] == 2.0
+    assert anyway.get("c|nsac", {"seeds": 1})["return_mean"] == 3.0
+
+
+def test_a_reused_cell_keeps_its_producers_code(tmp_path):
+    source = Store(tmp_path / "r.json", any_code=True)
+    source.put("x", {"seeds": 1}, {"return_mean": 1.0, "code": "f" * 16})
+    record = source.reusable({"seeds": 1})
+    Store(tmp_path / "t.json").put("y", {"seeds": 2}, record)
+    cell = json.loads((tmp_path / "t.json").read_text())["cells"]["y"]
+    assert cell["code"] == "f" * 16 and cell["reused_from"] == "r.json|x"
+
+
+def test_code_fingerprint_ignores_prose_and_sees_code(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    module = pkg / "m.py"
+    module.write_text('"""Doc."""\n\ndef f(x):\n    """Twice x."""\n    return 2 * x  # double\n')
+    before = code_fingerprint((pkg,))
+    module.write_text('"""Other doc."""\n\n\ndef f(x):\n    # a comment\n    """Two times x."""\n    return 2 * x\n')
+    assert code_fingerprint((pkg,)) == before
+    module.write_text('"""Doc."""\n\ndef f(x):\n    """Twice x."""\n    return 3 * x\n')
+    assert code_fingerprint((pkg,)) != before
+    module.write_text('"""Doc."""\n\ndef f(x):\n    """Twice x."""\n    return 2 * x\n')
+    (pkg / "n.py").write_text("y = 1\n")
+    assert code_fingerprint((pkg,)) != before  # a new module is new code
