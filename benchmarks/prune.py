@@ -20,7 +20,9 @@ it. ``--max-block`` is ``nsac prune``'s (several rules per measurement). Writes
 ``<env>/policy_seed*.json`` (with ``--tag T``: ``<env>@T.json``, ``<env>@T.md`` and ``<env>@T/``, so a
 second batch of policies, e.g. of another training variant, is kept beside the first). Rerunning
 skips a stored seed only when it pruned the same policy file with the same ``--max-block``; rows
-of another ``--policies`` folder are dropped.
+of another ``--policies`` folder are dropped. ``--target`` prunes down to another return bound
+(e.g. an HVAC batch of policies far above the env's target, down to the Table 1 NSAC cell, the
+compact-policy issue's bound), recorded per seed; a stored seed of another bound is pruned again.
 
     .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 100] [--max-seeds N]
     .venv/bin/python benchmarks/prune.py --env Blackjack-v1 --policies benchmarks/results/policies/Blackjack-v1
@@ -70,9 +72,11 @@ def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
 
 
-def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int = 1) -> dict:
+def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int = 1,
+               target: float | None = None) -> dict:
+    """Prune one policy file down to the return ``target`` (default: the env's in ``TARGETS``)."""
     policy = RulePolicy.load(path)
-    target = TARGETS[env][0]
+    target = TARGETS[env][0] if target is None else target
     before = policy_return(policy, env, episodes, 0)
     result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block)
     result.policy.save(out)
@@ -83,11 +87,12 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "holdout_before": policy_return(policy, env, holdout, 1),
             "holdout_after": policy_return(result.policy, env, holdout, 1),
             "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
-            "max_block": max_block}
+            "max_block": max_block, "target": target}
 
 
-def table(env: str, rows: dict, episodes: int, holdout: int) -> str:
-    target, size = TARGETS[env]
+def table(env: str, rows: dict, episodes: int, holdout: int, target: float | None = None) -> str:
+    size = TARGETS[env][1]
+    target = TARGETS[env][0] if target is None else target
     exact = envs.spec(env).has_exact_return
     d = 4 if exact else 2  # decimals of a return
     how = "the exact expected return" if exact else f"{episodes} greedy episodes of seed 0, held out: {holdout} of seed 1"
@@ -117,9 +122,12 @@ def main() -> None:
     ap.add_argument("--policies", type=Path, default=None,
                     help="folder of policy_seed*.json (default: benchmarks/results/classic_control/<env>)")
     ap.add_argument("--tag", default="", help="name of this batch of policies: results go to <env>@TAG.{json,md}")
+    ap.add_argument("--target", type=float, default=None,
+                    help="the return bound to prune down to (default: the env's target, see above)")
     args = ap.parse_args()
     if args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag):
         ap.exit(2, f"prune.py: --tag: letters, digits, '_', '.' and '-' only, got {args.tag!r}\n")
+    target = TARGETS[args.env][0] if args.target is None else args.target
     default_episodes, default_holdout = EPISODES.get(args.env, (100, 100))
     args.episodes, args.holdout = args.episodes or default_episodes, args.holdout or default_holdout
     out = RESULTS / "prune"
@@ -135,18 +143,19 @@ def main() -> None:
     # a stored seed is reused only if it pruned this very policy file the same way; rows of another
     # --policies folder are dropped, so the table never mixes two batches
     rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == _relative(wanted[seed])
-            and r.get("max_block", 1) == args.max_block}
+            and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target}
     for path in paths[:args.max_seeds]:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
             continue
-        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / name / path.name, args.max_block)
+        rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / name / path.name, args.max_block,
+                                 target)
         r = rows[seed]
         print(f"seed {seed}: {r['parameters_before']} -> {r['parameters_after']} parameters, return "
               f"{r['return_before']:.4f} -> {r['return_after']:.4f} (held out {r['holdout_before']:.4f} -> {r['holdout_after']:.4f})",
               flush=True)
         write_json_atomic(store, rows)
-    text = table(args.env, rows, args.episodes, args.holdout)
+    text = table(args.env, rows, args.episodes, args.holdout, target)
     write_text_atomic(out / f"{name}.md", text)
     print(text)
 

@@ -78,6 +78,15 @@ VARIANTS: dict[str, dict] = {
     # away from the RBC with more years (hvac_start_ablation.md)
     "rbc_start": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
                   "max_kl_refit": True},
+    # the same with 2 rules per action, so that the fine-tuned policy stays about the RBC's size
+    # (rbc_start fills all 12 slots per action: 380 parameters on the 5-zone surrogate)
+    "rbc_start_k2": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
+                     "max_kl_refit": True, "num_rules": 2},
+    "rbc_start_k4": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
+                     "max_kl_refit": True, "num_rules": 4},
+    # growth into the free slots only: no RBC rule can be swapped out
+    "rbc_start_k4_grow": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
+                          "max_kl_refit": True, "num_rules": 4, "replacement": False},
 }
 
 BATCHES = (0, 100)
@@ -220,16 +229,17 @@ def diagnose(store: Store, key: str) -> str:
         ret = np.array([float(x["return_mean"]) if x["return_mean"] else np.nan for x in r])
         ent, kl = np.array([float(x["entropy"]) for x in r]), np.array([float(x["kl"]) for x in r])
         acc = np.mean([float(x["replacement_accepted"]) for x in r])
-        floor = np.nanmin(ret)
-        risen = np.flatnonzero(ret > floor + 1.0)
+        # no finished training episode at all (e.g. a one-year HVAC run): no rise and no drop to report
+        risen = np.flatnonzero(ret > np.nanmin(ret) + 1.0) if np.isfinite(ret).any() else []
         rise = int(risen[0]) if len(risen) else None
         before = ent[: rise + 1] if rise is not None else ent
         half = ret[len(ret) // 2:]
         half = half[np.isfinite(half)]
-        drop = float(np.max(np.maximum.accumulate(half) - half))
-        first, at_rise = (str(rise + 1), f"{ent[rise]:.3f}") if rise is not None else ("never", "—")
+        drop = f"{np.max(np.maximum.accumulate(half) - half):.1f}" if half.size else "—"
+        first = str(rise + 1) if rise is not None else ("never" if np.isfinite(ret).any() else "no episode ended")
+        at_rise = f"{ent[rise]:.3f}" if rise is not None else "—"
         lines.append(f"| {int(base) + seed} | {greedy[seed]:.2f} | {first} | {ent[0]:.3f} | {before.min():.3f} | {at_rise} | "
-                     f"{ent[-1]:.3f} | {kl.max():.4f} ({int(kl.argmax()) + 1}) | {acc:.2f} | {drop:.1f} |")
+                     f"{ent[-1]:.3f} | {kl.max():.4f} ({int(kl.argmax()) + 1}) | {acc:.2f} | {drop} |")
     return "\n".join(lines) + "\n"
 
 
