@@ -23,7 +23,9 @@ with their returns from ``hvac.json``.
 against parameters (mean over seeds) of every policy family measured: the saved per-action
 policies (K = 12, C = 3, full budget), the cells of ``benchmarks/rule_count.py`` (per-action and
 shared K, ``rule_count.json``), the pruned policies of ``benchmarks/prune.py`` (held-out
-returns), and as reference points SYMPOL's published sizes (CartPole 500 with 39.4 nodes, Acrobot
+returns), the 10-seed batches of ``benchmarks/robustness.py`` (every variant; ``pareto.md`` also
+gives the mean without the batches whose actor started from a policy file, such as the imitated
+RBC, since their rules are the controller's more than learned), and as reference points SYMPOL's published sizes (CartPole 500 with 39.4 nodes, Acrobot
 -80 with 78.6) and the SYMPOL and D-SDT cells of ``table1.json`` and ``trees.json`` (trained
 here; their node count is also their parameter count, one per threshold plus one per leaf). ``pareto.md`` /
 ``pareto.json`` list the points and per env the smallest NSAC policy meeting the return target,
@@ -177,7 +179,25 @@ def pareto_points(env: str, report: dict | None) -> list[dict]:
         nodes, ret = SYMPOL_PUBLISHED[env]
         points.append({"family": "SYMPOL (published, nodes)", "parameters": nodes, "return": ret, "seeds": None,
                        "source": "REFERENCE.md", "reference": True})
-    return points + tree_points(env)
+    return points + batch_points(env) + tree_points(env)
+
+
+def batch_points(env: str) -> list[dict]:
+    """The 10-seed batches of ``benchmarks/robustness.py`` on ``env`` (every variant; its
+    controllers' cells are not policies), mean parameters and greedy return over the batch's seeds.
+    A batch whose config starts the actor from a policy file (``init_policy``, e.g. the imitated RBC)
+    is marked ``started_from`` that file."""
+    cells = Store(RESULTS / "robustness.json").data["cells"]
+    points = []
+    for key, c in sorted(cells.items()):
+        variant, cell_env, base = key.split("|")
+        if cell_env != env or variant == "controllers":
+            continue
+        start = c["settings"]["config"].get("init_policy") or None
+        points.append({"family": f"batch {variant} (seeds {base}-{int(base) + c['seeds'] - 1})",
+                       "parameters": c["parameters_mean"], "return": c["return_mean"], "seeds": c["seeds"],
+                       "source": f"robustness.json {key}", **({"started_from": start} if start else {})})
+    return points
 
 
 def tree_points(env: str) -> list[dict]:
@@ -195,10 +215,11 @@ def tree_points(env: str) -> list[dict]:
     return points
 
 
-def pareto_summary(env: str, points: list[dict], target: float | None) -> dict:
+def pareto_summary(env: str, points: list[dict], target: float | None, learned_only: bool = False) -> dict:
     """The smallest measured policy meeting the return target, else the smallest size at the best
-    return and the best return within the parameter target (references excluded)."""
-    ours = [p for p in points if not p.get("reference")]
+    return and the best return within the parameter target (references excluded; with
+    ``learned_only`` also the batches started from a policy file, such as the imitated RBC)."""
+    ours = [p for p in points if not p.get("reference") and not (learned_only and "started_from" in p)]
     size = PARAMETER_TARGETS.get(env)
     met = [p for p in ours if target is not None and p["return"] >= target]
     within = [p for p in ours if size is not None and p["parameters"] <= size]
@@ -213,7 +234,7 @@ def plot_pareto(env: str, points: list[dict], target: float | None, path: Path) 
 
     fig = Figure(figsize=(6, 4))
     ax = fig.add_subplot()
-    families = {"saved": "o", "per_action": "s", "shared": "^", "pruned": "D", "SYMPOL": "*", "D-SDT": "P"}
+    families = {"saved": "o", "per_action": "s", "shared": "^", "pruned": "D", "batch": "v", "SYMPOL": "*", "D-SDT": "P"}
     for p in points:
         marker = next(m for name, m in families.items() if p["family"].startswith(name))
         ax.scatter(p["parameters"], p["return"], marker=marker, s=80 if marker in "*P" else 40,
@@ -234,7 +255,13 @@ def plot_pareto(env: str, points: list[dict], target: float | None, path: Path) 
     fig.savefig(path, dpi=120)
 
 
-def _pareto_table(summaries: list[dict], points: dict[str, list[dict]]) -> str:
+def _mean_smallest(summaries: list[dict]) -> tuple[float | None, int]:
+    """The mean of the smallest sizes meeting the return, and over how many envs (those with one)."""
+    sizes = [s["smallest_meeting_return"]["parameters"] for s in summaries if s["smallest_meeting_return"]]
+    return (float(np.mean(sizes)) if sizes else None), len(sizes)
+
+
+def _pareto_table(summaries: list[dict], learned: list[dict], points: dict[str, list[dict]]) -> str:
     def cell(p):
         return "—" if p is None else f"{p['family']}: {p['parameters']:.1f} parameters, return {p['return']:.4g} ({p['seeds']} seeds)"
 
@@ -246,9 +273,14 @@ def _pareto_table(summaries: list[dict], points: dict[str, list[dict]]) -> str:
         size = "—" if s["parameter_target"] is None else f"<= {s['parameter_target']}"
         lines.append(f"| {s['env']} | {target} | {size} | {cell(s['smallest_meeting_return'])} | "
                      f"{cell(s['best_return_within_size'])} | {cell(s['best_return'])} |")
-    sizes = [s["smallest_meeting_return"]["parameters"] for s in summaries if s["smallest_meeting_return"]]
-    lines += ["", f"Mean of the smallest sizes meeting the return, over the {len(sizes)} env(s) that have one: "
-              f"{np.mean(sizes):.1f} (target < 40 over every Table 1 env)." if sizes else "", "", "## Points", "",
+    (mean, count), (mean_learned, count_learned) = _mean_smallest(summaries), _mean_smallest(learned)
+    started = {p["started_from"] for pts in points.values() for p in pts if "started_from" in p}
+    lines += ["", f"Mean of the smallest sizes meeting the return, over the {count} env(s) that have one: "
+              f"{mean:.1f} (target < 40 over every Table 1 env)." if count else ""]
+    if started and count_learned:
+        lines += ["", f"Without the batches whose actor started from a policy file ({', '.join(sorted(started))}: "
+                  f"the imitated controller, not learned): {mean_learned:.1f} over {count_learned} env(s)."]
+    lines += ["", "## Points", "",
               "| env | family | parameters | greedy return | seeds | source |", "|---|---|---|---|---|---|"]
     for env, pts in points.items():
         for p in pts:
@@ -259,7 +291,7 @@ def _pareto_table(summaries: list[dict], points: dict[str, list[dict]]) -> str:
 def pareto(reports: list[dict], envs_: list[str], out: Path) -> None:
     """``pareto_<env>.png`` per env and ``pareto.md`` / ``pareto.json``."""
     by_env = {r["env"]: r for r in reports}
-    points, summaries = {}, []
+    points, summaries, learned = {}, [], []
     for env in envs_:
         report = by_env.get(env)
         pts = pareto_points(env, report)
@@ -268,10 +300,12 @@ def pareto(reports: list[dict], envs_: list[str], out: Path) -> None:
         target = return_target(env, report)
         points[env] = pts
         summaries.append(pareto_summary(env, pts, target))
+        learned.append(pareto_summary(env, pts, target, learned_only=True))
         plot_pareto(env, pts, target, out / f"pareto_{env}.png")
-    text = _pareto_table(summaries, points)
+    text = _pareto_table(summaries, learned, points)
     write_text_atomic(out / "pareto.md", text)
-    write_json_atomic(out / "pareto.json", {"points": points, "summaries": summaries})
+    write_json_atomic(out / "pareto.json", {"points": points, "summaries": summaries,
+                                             "summaries_learned_only": learned})
     print(text)
 
 

@@ -115,3 +115,24 @@ def test_code_fingerprint_ignores_prose_and_sees_code(tmp_path):
     module.write_text('"""Doc."""\n\ndef f(x):\n    """Twice x."""\n    return 2 * x\n')
     (pkg / "n.py").write_text("y = 1\n")
     assert code_fingerprint((pkg,)) != before  # a new module is new code
+
+
+def test_pareto_counts_robustness_batches_and_sets_controller_started_ones_apart(tmp_path, monkeypatch):
+    """interpretability.py takes every robustness.py batch of an env as a point; the smallest policy
+    meeting the return is one started from a controller's file only when those are allowed."""
+    from benchmarks import interpretability
+
+    monkeypatch.setattr(interpretability, "RESULTS", tmp_path)
+    store = Store(tmp_path / "robustness.json")
+    for key, parameters, ret, start in (("baseline|HVAC-1Zone-v0|0", 470.0, -3470.0, ""),
+                                        ("rbc_start_k4@35040|HVAC-1Zone-v0|0", 88.0, -3157.0, "rbc.json"),
+                                        ("baseline|CartPole-v1|0", 60.0, 500.0, "")):
+        store.put(key, {"config": {"init_policy": start}}, {"parameters_mean": parameters, "return_mean": ret, "seeds": 10})
+    store.put("controllers|HVAC-1Zone-v0|0", {"seeds": 10}, {"rule_based": [-3157.0] * 10})
+    points = interpretability.batch_points("HVAC-1Zone-v0")
+    assert [p["family"] for p in points] == ["batch baseline (seeds 0-9)", "batch rbc_start_k4@35040 (seeds 0-9)"]
+    assert "started_from" not in points[0] and points[1]["started_from"] == "rbc.json"
+    summary = interpretability.pareto_summary("HVAC-1Zone-v0", points, -3471.6)
+    learned = interpretability.pareto_summary("HVAC-1Zone-v0", points, -3471.6, learned_only=True)
+    assert summary["smallest_meeting_return"]["parameters"] == 88.0
+    assert learned["smallest_meeting_return"]["parameters"] == 470.0
