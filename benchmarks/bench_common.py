@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import fcntl
+import functools
 import hashlib
 import json
 import time
@@ -39,6 +40,13 @@ def code_fingerprint(roots=CODE_ROOTS) -> str:
                     node.body = body[1:] or [ast.Pass()]
             digest.update(f"{path.relative_to(root.parent).as_posix()}\0{ast.dump(tree)}\0".encode())
     return digest.hexdigest()[:16]
+
+
+@functools.cache
+def running_code() -> str:
+    """The fingerprint of the code this process runs: read once, at the first store it opens (a
+    later edit of the files does not change what the process already imported)."""
+    return code_fingerprint()
 
 
 def add_any_code_flag(parser) -> None:
@@ -142,7 +150,7 @@ class Store:
 
     def __init__(self, path: Path, any_code: bool = False):
         self.path = path
-        self.code = code_fingerprint()
+        self.code = running_code()
         self.any_code = any_code
         self.data = self._read()
 

@@ -72,11 +72,9 @@ def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
 
 
-def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int = 1,
-               target: float | None = None) -> dict:
-    """Prune one policy file down to the return ``target`` (default: the env's in ``TARGETS``)."""
+def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float) -> dict:
+    """Prune one policy file down to the return ``target``."""
     policy = RulePolicy.load(path)
-    target = TARGETS[env][0] if target is None else target
     before = policy_return(policy, env, episodes, 0)
     result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block)
     result.policy.save(out)
@@ -90,9 +88,8 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "max_block": max_block, "target": target}
 
 
-def table(env: str, rows: dict, episodes: int, holdout: int, target: float | None = None) -> str:
+def table(env: str, rows: dict, episodes: int, holdout: int, target: float) -> str:
     size = TARGETS[env][1]
-    target = TARGETS[env][0] if target is None else target
     exact = envs.spec(env).has_exact_return
     d = 4 if exact else 2  # decimals of a return
     how = "the exact expected return" if exact else f"{episodes} greedy episodes of seed 0, held out: {holdout} of seed 1"

@@ -50,6 +50,7 @@ from nsac_jax.util.files import write_bytes_atomic, write_text_atomic
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "Blackjack-v1", "HVAC-1Zone-v0", "HVAC-5Zone-v0")
 # (mean target, worst-seed bound); Blackjack's come from its exact optimum.
 TARGETS = {"CartPole-v1": (495.0, 475.0), "Acrobot-v1": (-85.0, -90.0), "MountainCar-v0": (-110.0, -130.0)}
+RBC_START = {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01, "max_kl_refit": True}
 VARIANTS: dict[str, dict] = {
     "baseline": {},
     # PPO's adaptive KL coefficient (target 0.01, PPO's d_targ), starting from the fixed 5
@@ -76,17 +77,13 @@ VARIANTS: dict[str, dict] = {
     # month,day_of_month,hour --out benchmarks/results/hvac_policies/ENV_rbc.json`), each step within
     # a KL of 0.01; "{env}" is the cell's env. Run with --total-steps: the 3-seed screen drifted
     # away from the RBC with more years (hvac_start_ablation.md)
-    "rbc_start": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
-                  "max_kl_refit": True},
+    "rbc_start": RBC_START,
     # the same with 2 rules per action, so that the fine-tuned policy stays about the RBC's size
     # (rbc_start fills all 12 slots per action: 380 parameters on the 5-zone surrogate)
-    "rbc_start_k2": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
-                     "max_kl_refit": True, "num_rules": 2},
-    "rbc_start_k4": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
-                     "max_kl_refit": True, "num_rules": 4},
+    "rbc_start_k2": {**RBC_START, "num_rules": 2},
+    "rbc_start_k4": {**RBC_START, "num_rules": 4},
     # growth into the free slots only: no RBC rule can be swapped out
-    "rbc_start_k4_grow": {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01,
-                          "max_kl_refit": True, "num_rules": 4, "replacement": False},
+    "rbc_start_k4_grow": {**RBC_START, "num_rules": 4, "replacement": False},
 }
 
 BATCHES = (0, 100)
