@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nsac_jax.core import boosting, propositions, refit
-from nsac_jax.core.rules import empty_ensemble
+from nsac_jax.core.rules import empty_ensemble, masked_logits
 from nsac_jax.learning.nsac import policy_gradient_loss
 from nsac_jax.util.compat import enable_x64
 
@@ -121,6 +121,56 @@ def test_squared_loss_is_solved_in_one_step():
     a = np.asarray(outputs)[:, 0]
     exact = np.linalg.solve(a.T @ a + 0.5 * np.eye(K), a.T @ np.asarray(targets))  # (A'A + reg/2) w = A'y
     np.testing.assert_allclose(w1[0], exact, rtol=1e-9, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Closed-form score derivatives (what the refit uses) equal autodiff's.
+
+
+def _autodiff_and_closed_form(loss, scores, targets):
+    auto = jax.vmap(lambda f, t: (jax.grad(loss)(f, t), jax.hessian(loss)(f, t)))(scores, targets)
+    return auto, jax.vmap(refit.score_derivatives(loss))(scores, targets)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.1, 1.0, 8.0]))
+def test_squared_and_logistic_derivatives_equal_autodiff(seed, scale):
+    rng = np.random.default_rng(seed)
+    scores = jnp.asarray(scale * rng.standard_normal((50, 1)))
+    for loss, y in ((refit.squared_loss, rng.standard_normal(50)), (refit.logistic_loss, rng.choice([-1.0, 1.0], 50))):
+        (g, h), (cg, ch) = _autodiff_and_closed_form(loss, scores, jnp.asarray(y))
+        np.testing.assert_allclose(np.asarray(cg), np.asarray(g), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(ch), np.asarray(h), rtol=1e-12, atol=1e-14)
+
+
+@jax.jit
+def _pg_derivatives(scores, targets, kl_coef, entropy_coef):
+    return _autodiff_and_closed_form(policy_gradient_loss(kl_coef, entropy_coef), scores, targets)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), num_actions=st.integers(1, 6), kl_coef=st.sampled_from([0.0, 0.5, 5.0]),
+       entropy_coef=st.sampled_from([0.0, 0.01, 0.3]), masked=st.booleans())
+def test_policy_gradient_derivatives_equal_autodiff(seed, num_actions, kl_coef, entropy_coef, masked):
+    """Random scores, advantages, behaviour policies and masks (some rows with one legal action):
+    the actor loss's closed-form gradient and Hessian are autodiff's, and zero on illegal actions."""
+    rng = np.random.default_rng(seed)
+    n = 40
+    mask = rng.uniform(size=(n, num_actions)) < (0.6 if masked else 1.1)
+    mask[np.arange(n), rng.integers(0, num_actions, n)] = True  # at least one legal action
+    if masked:
+        mask[:4] = np.arange(num_actions) == rng.integers(num_actions)
+    mask = jnp.asarray(mask)
+    scores = jnp.asarray(3.0 * rng.standard_normal((n, num_actions)))
+    old = jax.nn.log_softmax(masked_logits(jnp.asarray(rng.standard_normal((n, num_actions))), mask))
+    actions = jax.random.categorical(jax.random.key(seed % 1000), old).astype(jnp.int32)
+    targets = (actions, jnp.asarray(rng.standard_normal(n)), old, mask)
+    (g, h), (cg, ch) = _pg_derivatives(scores, targets, kl_coef, entropy_coef)
+    np.testing.assert_allclose(np.asarray(cg), np.asarray(g), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(ch), np.asarray(h), rtol=1e-9, atol=1e-12)
+    illegal = ~np.asarray(mask)
+    assert np.all(np.asarray(cg)[illegal] == 0.0)
+    assert np.all(np.asarray(ch)[illegal[:, :, None] | illegal[:, None, :]] == 0.0)
 
 
 # ---------------------------------------------------------------------------------------------

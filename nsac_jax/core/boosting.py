@@ -125,7 +125,7 @@ def score_gradient(ensemble: RuleEnsemble, batch: Batch, sample_loss, shared: bo
     """Per-sample gradient of the loss w.r.t. each action's score: [n, A]."""
     outputs = outputs_for(ensemble, batch.x, shared)
     scores = refit.scores(outputs, jnp.where(ensemble.rule_mask, ensemble.weights, 0.0).astype(outputs.dtype))
-    return jax.vmap(jax.grad(sample_loss))(scores, batch.targets) * batch.sample_weight[:, None]
+    return jax.vmap(refit.score_gradient(sample_loss))(scores, batch.targets) * batch.sample_weight[:, None]
 
 
 def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: SearchConfig) -> ogb.Conjunction:

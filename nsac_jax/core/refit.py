@@ -2,8 +2,12 @@
 
 ``F_i [A] = sum_k w_ak q_iak`` are the per-action scores of sample ``i``. The loss is any
 per-sample function ``l(F_i, target_i)`` (squared, logistic, the actor's policy-gradient loss);
-its gradient ``[A]`` and Hessian ``[A, A]`` per sample are taken by autodiff and assembled into
-the small dense ``[A*K, A*K]`` Newton system, so its cost is ``O(n A^2 K^2)``.
+its gradient ``[A]`` and Hessian ``[A, A]`` per sample come from the loss's closed form where it
+has one (a ``DifferentiatedLoss``: the squared and logistic losses here, the actor's
+policy-gradient loss), else from autodiff, and are assembled into the small dense ``[A*K, A*K]``
+Newton system, so its cost is ``O(n A^2 K^2)``. (Autodiff's per-sample Hessian, vmapped over
+samples and seeds, was the largest part of a refit: 1.8 of 4.3 ms per Newton step at 8 CartPole
+seeds, against 0.3 ms for both derivatives in closed form.)
 
 Rule outputs are ``[n, A, K]`` (a rule list per action) or ``[n, 1, K]``: one rule basis shared
 by every action, ``F_i = W q_i`` with ``W [A, K]``. The shared outputs are used as they are, never
@@ -16,6 +20,7 @@ the loss never increases and no step creates NaN or inf.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -23,18 +28,52 @@ import jax
 import jax.numpy as jnp
 
 SampleLoss = Callable[[jax.Array, Any], jax.Array]  # (F_i [A], target_i) -> scalar
+ScoreDerivatives = Callable[[jax.Array, Any], tuple[jax.Array, jax.Array]]  # -> (gradient [A], Hessian [A, A])
 
 LINE_SEARCH_HALVINGS = 12
 
 
-def squared_loss(score: jax.Array, y: jax.Array) -> jax.Array:
-    """``(y - s)^2`` for a single-output ensemble (score [1])."""
-    return (y - score[0]) ** 2
+@dataclasses.dataclass(frozen=True)
+class DifferentiatedLoss:
+    """A per-sample loss ``(F_i [A], target_i) -> []`` with its derivatives in the scores in
+    closed form, ``derivatives(F_i, target_i) -> (gradient [A], Hessian [A, A])``; called, it is
+    the loss itself (so ``jax.grad`` and ``jax.hessian`` of it still work, and tests compare them)."""
+
+    loss: SampleLoss
+    derivatives: ScoreDerivatives
+
+    def __call__(self, score: jax.Array, target: Any) -> jax.Array:
+        return self.loss(score, target)
 
 
-def logistic_loss(score: jax.Array, y: jax.Array) -> jax.Array:
-    """``ln(1 + exp(-y s))`` with ``y in {-1, +1}`` (score [1])."""
-    return jnp.logaddexp(0.0, -y * score[0])
+def score_derivatives(sample_loss: SampleLoss) -> ScoreDerivatives:
+    """Per-sample ``(gradient [A], Hessian [A, A])`` of ``sample_loss`` in the scores: its closed
+    form (``DifferentiatedLoss``), else autodiff."""
+    if isinstance(sample_loss, DifferentiatedLoss):
+        return sample_loss.derivatives
+    return lambda score, target: (jax.grad(sample_loss)(score, target), jax.hessian(sample_loss)(score, target))
+
+
+def score_gradient(sample_loss: SampleLoss) -> Callable[[jax.Array, Any], jax.Array]:
+    """Per-sample gradient [A] of ``sample_loss`` in the scores (closed form where it has one)."""
+    if isinstance(sample_loss, DifferentiatedLoss):
+        return lambda score, target: sample_loss.derivatives(score, target)[0]
+    return jax.grad(sample_loss)
+
+
+squared_loss = DifferentiatedLoss(
+    lambda score, y: (y - score[0]) ** 2,
+    lambda score, y: (2.0 * (score - y), jnp.full((1, 1), 2.0, score.dtype)))
+"""``(y - s)^2`` for a single-output ensemble (score [1])."""
+
+
+def _logistic_derivatives(score: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    margin = y * score  # [1]
+    return -y * jax.nn.sigmoid(-margin), (jax.nn.sigmoid(margin) * jax.nn.sigmoid(-margin))[:, None]
+
+
+logistic_loss = DifferentiatedLoss(lambda score, y: jnp.logaddexp(0.0, -y * score[0]), _logistic_derivatives)
+"""``ln(1 + exp(-y s))`` with ``y in {-1, +1}`` (score [1])."""
 
 
 def scores(outputs: jax.Array, weights: jax.Array) -> jax.Array:
@@ -83,31 +122,31 @@ def newton_refit(
     size = num_a * num_k
     flat_mask = rule_mask.reshape(-1)
     loss_of = lambda w: total_loss(w, rule_mask, outputs, sample_loss, targets, sample_weight, reg)  # noqa: E731
-    score_grad = jax.vmap(jax.grad(sample_loss))
-    score_hess = jax.vmap(jax.hessian(sample_loss))
+    derivatives = jax.vmap(score_derivatives(sample_loss))
 
-    def line_search(w, direction):
-        """Largest step in 1, 1/2, ..., 2^-LINE_SEARCH_HALVINGS that lowers the loss, else 0."""
-        current = loss_of(w)
+    def line_search(w, current, direction):
+        """Largest step in 1, 1/2, ..., 2^-LINE_SEARCH_HALVINGS that lowers the loss ``current``
+        (= loss_of(w)), else 0. -> (step, the loss after it)."""
 
         def untried(carry):
-            k, _, accepted = carry
+            k, _, _, accepted = carry
             return (~accepted) & (k <= LINE_SEARCH_HALVINGS)
 
         def try_step(carry):
-            k, alpha, _ = carry
+            k, alpha, _, _ = carry
             trial = loss_of(w + alpha * direction)
             accepted = jnp.isfinite(trial) & (trial < current)
-            return k + 1, jnp.where(accepted, alpha, 0.5 * alpha), accepted
+            return k + 1, jnp.where(accepted, alpha, 0.5 * alpha), trial, accepted
 
-        init = (jnp.zeros((), jnp.int32), jnp.ones((), w.dtype), jnp.zeros((), bool))
-        _, alpha, accepted = jax.lax.while_loop(untried, try_step, init)
-        return jnp.where(accepted, alpha, 0.0)
+        init = (jnp.zeros((), jnp.int32), jnp.ones((), w.dtype), current, jnp.zeros((), bool))
+        _, alpha, trial, accepted = jax.lax.while_loop(untried, try_step, init)
+        return jnp.where(accepted, alpha, 0.0), jnp.where(accepted, trial, current)
 
-    def newton_step(w):
+    def newton_step(w, current):
         f = scores(outputs, w)
-        d1 = score_grad(f, targets) * sample_weight[:, None]  # [n, A]
-        d2 = score_hess(f, targets) * sample_weight[:, None, None]  # [n, A, A]
+        d1, d2 = derivatives(f, targets)
+        d1 = d1 * sample_weight[:, None]  # [n, A]
+        d2 = d2 * sample_weight[:, None, None]  # [n, A, A]
         if outputs.shape[1] == 1:
             q = outputs[:, 0]  # [n, K], the same for every action
             grad = jnp.einsum("nk,na->ak", q, d1)
@@ -126,19 +165,21 @@ def newton_refit(
         eigval = jnp.maximum(eigval, jnp.maximum(min_curvature, 1e-6 * jnp.max(jnp.abs(eigval))))
         direction = -(eigvec @ ((eigvec.T @ grad) / eigval)).reshape(num_a, num_k)
         direction = jnp.where(jnp.isfinite(direction) & rule_mask, direction, 0.0)
-        step_size = line_search(w, direction)
-        return w + step_size * direction, step_size > 0
+        step_size, loss = line_search(w, current, direction)
+        return w + step_size * direction, loss, step_size > 0
 
     # A step that finds no lower loss leaves w unchanged, so every later step would too: stop.
+    # The loss is carried from step to step (the accepted trial's), not evaluated again.
     def keep_going(carry):
-        _, i, moved = carry
+        _, _, i, moved = carry
         return (i < num_steps) & moved
 
     def step(carry):
-        w, i, _ = carry
-        w, moved = newton_step(w)
-        return w, i + 1, moved
+        w, loss, i, _ = carry
+        w, loss, moved = newton_step(w, loss)
+        return w, loss, i + 1, moved
 
-    init = (jnp.where(rule_mask, weights, 0.0), jnp.zeros((), jnp.int32), jnp.ones((), bool))
-    refit, _, _ = jax.lax.while_loop(keep_going, step, init)
+    start = jnp.where(rule_mask, weights, 0.0)
+    init = (start, loss_of(start), jnp.zeros((), jnp.int32), jnp.ones((), bool))
+    refit, _, _, _ = jax.lax.while_loop(keep_going, step, init)
     return refit

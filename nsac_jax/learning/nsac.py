@@ -21,7 +21,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from nsac_jax.core import boosting, propositions
+from nsac_jax.core import boosting, propositions, refit
 from nsac_jax.core.rules import (
     RuleEnsemble,
     empty_ensemble,
@@ -78,11 +78,18 @@ def backtrack_into_kl(batch: boosting.Batch, old: RuleEnsemble, new: RuleEnsembl
     return weights[jnp.argmax(within)]
 
 
-def policy_gradient_loss(kl_coef: float, entropy_coef: float):
+def policy_gradient_loss(kl_coef: float, entropy_coef: float) -> refit.DifferentiatedLoss:
     """Per-sample actor loss on the scores ``F [A]``; target = (action, advantage,
     old_log_probs [A], mask [A] bool). Illegal actions have logit ``-inf``: they are outside the
     softmax, the KL and the entropy, so the loss's gradient (the functional gradient) and
-    Hessian in their scores are 0, and finite even with one legal action."""
+    Hessian in their scores are 0, and finite even with one legal action.
+
+    Its derivatives in closed form (what the Newton refit uses; tests check them against
+    autodiff), with ``p`` the policy, ``e_a`` the taken action, ``p_old`` the rollout policy
+    (mass ``s = sum p_old`` over legal actions), ``C = diag(p) - p p^T`` and ``u = log p + H``:
+    gradient ``-adv (e_a - p) + kl_coef (s p - p_old) + entropy_coef p u``; Hessian
+    ``(adv + kl_coef s) C - entropy_coef D2H`` with ``D2H = -diag(p u) + (p u) p^T + p (p u)^T - C``
+    the entropy's Hessian (illegal actions have ``p = 0``: zero rows and columns)."""
 
     def sample_loss(score, target):
         action, advantage, old_log_probs, mask = target
@@ -91,7 +98,19 @@ def policy_gradient_loss(kl_coef: float, entropy_coef: float):
         kl = jnp.sum(jnp.exp(old_log_probs) * (old - new))
         return -advantage * new[action] + kl_coef * kl - entropy_coef * entropy(logp, mask)
 
-    return sample_loss
+    def derivatives(score, target):
+        action, advantage, old_log_probs, mask = target
+        logp = jax.nn.log_softmax(masked_logits(score, mask))
+        p, p_old = jnp.exp(logp), jnp.exp(old_log_probs)
+        mass = jnp.sum(p_old)
+        pu = p * (zero_where_illegal(logp, mask) + entropy(logp, mask))  # [A]
+        grad = -advantage * (jax.nn.one_hot(action, score.shape[-1], dtype=score.dtype) - p) \
+            + kl_coef * (mass * p - p_old) + entropy_coef * pu
+        cov = jnp.diag(p) - jnp.outer(p, p)
+        entropy_hessian = -jnp.diag(pu) + jnp.outer(pu, p) + jnp.outer(p, pu) - cov
+        return grad, (advantage + kl_coef * mass) * cov - entropy_coef * entropy_hessian
+
+    return refit.DifferentiatedLoss(sample_loss, derivatives)
 
 
 @struct.dataclass
