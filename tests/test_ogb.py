@@ -305,6 +305,30 @@ def test_greedy_search_equals_brute_force(seed):
                       float(conj.score), rtol=1e-9) or ref_depth == 0
 
 
+@functools.cache
+def _own_and_presorted_search(width):
+    search = ogb.greedy_search if width == 1 else ogb.beam_search
+
+    def both(x, g_perp, basis, props):
+        problem = ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C, width)
+        return search(problem), search(problem.replace(sorted=ogb.sort_batch(x)))
+
+    return jax.jit(both)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), width=st.sampled_from([1, 3]))
+def test_search_on_a_presorted_batch_is_the_same_search(seed, width):
+    """A caller's ``sort_batch(x)`` (sorted once per update) gives the very conjunction a search
+    that sorts x itself finds."""
+    x, props, outputs, mask, g = make_problem(seed)
+    setup, *_ = _jitted()
+    basis, g_perp = setup(jnp.asarray(x), jnp.asarray(outputs), jnp.asarray(mask), jnp.asarray(g))
+    own, presorted = jax.device_get(_own_and_presorted_search(width)(jnp.asarray(x), g_perp, basis, props))
+    for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(presorted)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_greedy_tie_goes_to_smallest_support_then_first_candidate():
     """Two features with identical columns: every candidate on x1 ties with the same one on x0,
     so the rule must use x0 (first in the fixed order among equal support)."""
@@ -354,6 +378,17 @@ def brute_beam(x, props, outputs, mask, g, width):
             return None
         best = max(best, top)
     return best
+
+
+@functools.cache
+def _own_and_presorted_search(width):
+    search = ogb.greedy_search if width == 1 else ogb.beam_search
+
+    def both(x, g_perp, basis, props):
+        problem = ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C, width)
+        return search(problem), search(problem.replace(sorted=ogb.sort_batch(x)))
+
+    return jax.jit(both)
 
 
 @settings(max_examples=15, deadline=None)
@@ -457,6 +492,20 @@ def test_quantile_thresholds_equal_numpy(num):
     weight = (rng.uniform(size=77) < 0.5).astype(float)
     pw = jax.device_get(_quantiles(jnp.asarray(x), num, jnp.asarray(weight)))
     np.testing.assert_array_equal(pw.thresholds, np.quantile(x[weight > 0], levels, axis=0).T)
+
+
+@pytest.mark.parametrize("num", [1, 4, 9])
+def test_quantile_thresholds_from_presorted_columns_equal_numpy(num):
+    """The update's path: x sorted once (``sort_batch``), the quantiles read off it; ties included."""
+    rng = np.random.default_rng(num + 100)
+    x = np.round(rng.standard_normal((64, 3)), 1)
+    sorted_x = ogb.sort_batch(jnp.asarray(x)).sorted_x
+    p = jax.device_get(jax.jit(propositions.quantile_thresholds, static_argnums=1)(
+        jnp.asarray(x), num, sorted_columns=sorted_x))
+    levels = np.arange(1, num + 1) / (num + 1)
+    np.testing.assert_array_equal(p.thresholds, np.quantile(x, levels, axis=0).T)
+    with pytest.raises(ValueError, match="sorted_columns"):
+        propositions.quantile_thresholds(jnp.asarray(x), num, jnp.ones(64), sorted_columns=sorted_x)
 
 
 def test_candidate_rank_orders_by_support_then_position():

@@ -60,12 +60,16 @@ class SearchConfig:
 
 @struct.dataclass
 class Batch:
-    """Data of one boosting step: x [n, d], targets (pytree, leading n), sample_weight [n]."""
+    """Data of one boosting step: x [n, d], targets (pytree, leading n), sample_weight [n], the
+    candidate propositions, and ``sorted`` = ``ogb.sort_batch(x)`` where the caller sorted x once
+    for several steps or searches (else each search sorts it: XLA's sort is the dearest op of a
+    small search on CPU)."""
 
     x: jax.Array
     targets: Any
     sample_weight: jax.Array
     props: Propositions
+    sorted: ogb.SortedBatch | None = None
 
 
 def select_slots(ensemble: RuleEnsemble, shared: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -140,7 +144,7 @@ def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: Sea
         keep = (batch.sample_weight > 0).astype(g_a.dtype)
         g_perp = ogb.project_off(basis, g_a * (keep if g_a.ndim == 1 else keep[:, None]))
         problem = ogb.SearchProblem(batch.x, g_perp, basis, batch.sample_weight, batch.props, cfg.eps,
-                                    ensemble.max_conditions, cfg.beam_width)
+                                    ensemble.max_conditions, cfg.beam_width, batch.sorted)
         return ogb.SEARCHES[cfg.search](problem)
 
     if cfg.shared:

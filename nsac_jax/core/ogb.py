@@ -119,6 +119,22 @@ def conjunction_score(extent, g_perp, basis, eps):
     return _objective(extent @ gradient_columns(g_perp), jnp.sum(extent), extent @ basis, eps)
 
 
+@struct.dataclass
+class OrderedStatistics:
+    """A search's per-sample statistics in each feature's sorted order, gathered once per search
+    (they do not change while a conjunction grows; only its extent does): g [d, n, M] the
+    gradient columns, basis [d, n, K] the orthonormal basis."""
+
+    g: jax.Array
+    basis: jax.Array
+
+
+def order_statistics(g_perp: jax.Array, basis: jax.Array, batch: SortedBatch) -> OrderedStatistics:
+    """g_perp [n] or [n, A], basis [n, K] -> both gathered into every feature's sample order."""
+    g = gradient_columns(g_perp)
+    return OrderedStatistics(g[batch.order], basis[batch.order])
+
+
 def refinement_scores(
     extent: jax.Array,
     g_perp: jax.Array,
@@ -133,12 +149,18 @@ def refinement_scores(
     [d, T, 2] (last axis: <=, >=), by one prefix sweep per feature over the statistics
     ``[G_perp columns (M), 1, B (K)]``.
     """
-    g = gradient_columns(g_perp)
-    m = g.shape[1]
+    return ordered_refinement_scores(extent, order_statistics(g_perp, basis, batch), batch, props, eps)
 
-    def per_feature(order, sorted_x, thresholds, le_valid, ge_valid):
-        e = extent[order]
-        stats = jnp.concatenate([e[:, None] * g[order], e[:, None], e[:, None] * basis[order]], 1)
+
+def ordered_refinement_scores(extent: jax.Array, ordered: OrderedStatistics, batch: SortedBatch,
+                              props: Propositions, eps: float) -> jax.Array:
+    """``refinement_scores`` on statistics already in sorted order (``order_statistics``): extent
+    [n] -> scores [d, T, 2]."""
+    m = ordered.g.shape[-1]
+
+    def per_feature(order, sorted_x, g, basis, thresholds, le_valid, ge_valid):
+        e = extent[order][:, None]
+        stats = jnp.concatenate([e * g, e, e * basis], 1)
         prefix = jnp.concatenate([jnp.zeros((1, stats.shape[1]), stats.dtype), jnp.cumsum(stats, 0)])
         total = prefix[-1]
         parent = total[m]
@@ -149,7 +171,7 @@ def refinement_scores(
         return jnp.stack([s_le, s_ge], axis=-1)
 
     return jax.vmap(per_feature)(
-        batch.order, batch.sorted_x, props.thresholds, props.le_valid, props.ge_valid
+        batch.order, batch.sorted_x, ordered.g, ordered.basis, props.thresholds, props.le_valid, props.ge_valid
     )
 
 
@@ -196,7 +218,9 @@ class SearchProblem:
     basis [n, K] an orthonormal basis of that span (weighted), weight [n] sample weights (0: not
     in the batch), props the candidate propositions; ``eps`` the objective's
     ``|g_perp . q| / (||q_perp|| + eps)`` (a leaf, so it may be traced); static:
-    ``max_conditions`` per rule and ``beam_width`` (searches that keep several candidates).
+    ``max_conditions`` per rule and ``beam_width`` (searches that keep several candidates);
+    ``sorted``: ``sort_batch(x)`` where the caller has it already (a fit's or an update's batch,
+    sorted once for all its searches), else the search sorts ``x``.
     """
 
     x: jax.Array
@@ -207,6 +231,10 @@ class SearchProblem:
     eps: jax.Array | float
     max_conditions: int = struct.field(pytree_node=False)
     beam_width: int = struct.field(pytree_node=False, default=1)
+    sorted: SortedBatch | None = None
+
+    def sorted_batch(self) -> SortedBatch:
+        return sort_batch(self.x) if self.sorted is None else self.sorted
 
 
 def greedy_search(problem: SearchProblem) -> Conjunction:
@@ -218,7 +246,8 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     max_conditions, eps = problem.max_conditions, problem.eps
-    batch = sort_batch(x)
+    batch = problem.sorted_batch()
+    ordered = order_statistics(g_perp, basis, batch)
     start = (weight > 0).astype(x.dtype)
     rank = candidate_rank(batch, props, weight > 0)
 
@@ -228,7 +257,7 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry):
         c, extent, conj, _ = carry
-        scores = refinement_scores(extent, g_perp, basis, batch, props, eps).reshape(-1)
+        scores = ordered_refinement_scores(extent, ordered, batch, props, eps).reshape(-1)
         best = first_best(scores, rank)
         improves = scores[best] > conj.score
         feature, threshold, sign = _decode(best, props)
@@ -261,7 +290,8 @@ def beam_search(problem: SearchProblem) -> Conjunction:
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     eps, width, c_max = problem.eps, problem.beam_width, problem.max_conditions
-    batch = sort_batch(x)
+    batch = problem.sorted_batch()
+    ordered = order_statistics(g_perp, basis, batch)
     start = (weight > 0).astype(x.dtype)
     beam_extent = jnp.tile(start, (width, 1))
     empty = Conjunction(
@@ -276,7 +306,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry, c):
         extents, beam, alive, best = carry
-        scores = jax.vmap(lambda e: refinement_scores(e, g_perp, basis, batch, props, eps))(extents)
+        scores = jax.vmap(lambda e: ordered_refinement_scores(e, ordered, batch, props, eps))(extents)
         scores = jnp.where(alive[:, None, None, None], scores, -jnp.inf).reshape(-1)
         top_scores, top = jax.lax.top_k(scores, width)
         parent, candidate = jnp.divmod(top, scores.shape[0] // width)

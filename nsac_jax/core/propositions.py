@@ -35,13 +35,16 @@ class Propositions:
 
 def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -> jax.Array:
     """Linear-interpolation quantiles of the samples with weight > 0. column [n] -> [L]."""
-    n_valid = jnp.sum(weight > 0)
     big = jnp.finfo(column.dtype).max
-    ordered = jnp.sort(jnp.where(weight > 0, column, big))
-    pos = levels * (n_valid - 1).astype(column.dtype)
+    return _sorted_quantiles(jnp.sort(jnp.where(weight > 0, column, big)), jnp.sum(weight > 0), levels)
+
+
+def _sorted_quantiles(ordered: jax.Array, n_valid: jax.Array, levels: jax.Array) -> jax.Array:
+    """Linear-interpolation quantiles of the first ``n_valid`` values of the sorted ``ordered`` [n] -> [L]."""
+    pos = levels * (n_valid - 1).astype(ordered.dtype)
     lo = jnp.floor(pos).astype(jnp.int32)
     hi = jnp.minimum(lo + 1, jnp.maximum(n_valid - 1, 0))
-    frac = pos - lo.astype(column.dtype)
+    frac = pos - lo.astype(ordered.dtype)
     below, above = ordered[lo], ordered[hi]
     # numpy's lerp, bit for bit: from the nearer end, each product rounded before the sum (the
     # barrier keeps XLA from fusing them into an FMA, which rounds once)
@@ -76,12 +79,21 @@ def qcut_thresholds(x: jax.Array, weight: jax.Array | None = None) -> Propositio
     return Propositions(thresholds, le_valid, ge_valid)
 
 
-def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | None = None) -> Propositions:
-    """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds."""
-    if weight is None:
-        weight = jnp.ones(x.shape[0], x.dtype)
+def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | None = None,
+                        sorted_columns: jax.Array | None = None) -> Propositions:
+    """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds.
+
+    ``sorted_columns`` [d, n]: x's columns already sorted (``ogb.sort_batch(x).sorted_x``), used
+    instead of sorting again; only without ``weight`` (every sample counts)."""
     levels = jnp.asarray(np.arange(1, num_thresholds + 1) / (num_thresholds + 1), x.dtype)
-    thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
+    if sorted_columns is not None:
+        if weight is not None:
+            raise ValueError("quantile_thresholds: sorted_columns needs weight=None (every sample counts)")
+        n_valid = jnp.asarray(x.shape[0], jnp.int32)
+        thresholds = jax.vmap(_sorted_quantiles, in_axes=(0, None, None))(sorted_columns, n_valid, levels)
+    else:
+        weight = jnp.ones(x.shape[0], x.dtype) if weight is None else weight
+        thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
     valid = jnp.ones(thresholds.shape, bool)
     return Propositions(thresholds, valid, valid)
 

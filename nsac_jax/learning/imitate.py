@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nsac_jax.core import boosting, propositions
+from nsac_jax.core import boosting, ogb, propositions
 from nsac_jax.core.rules import RuleEnsemble, empty_ensemble, greedy_actions
 from nsac_jax.learning.rollout import collect, reset_runner
 from nsac_jax.policies.policy import PolicyFormatError, RulePolicy, same_names
@@ -112,7 +112,7 @@ def fit_imitation(x, actions, num_actions: int, num_rules: int = 12, max_conditi
     def fit(x, actions):
         weight = jnp.full(x.shape[0], 1.0 / x.shape[0], jnp.float32)
         props = propositions.restrict(propositions.quantile_thresholds(x, num_thresholds), allowed)
-        batch = boosting.Batch(x, actions, weight, props)
+        batch = boosting.Batch(x, actions, weight, props, ogb.sort_batch(x))  # sorted once for every rule's search
         ensemble = empty_ensemble(num_actions, num_rules, max_conditions)
         return jax.lax.scan(lambda e, _: (boosting.boost_step(e, batch, cross_entropy, cfg)[0], None),
                             ensemble, None, length=num_rules)[0]

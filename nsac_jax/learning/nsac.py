@@ -21,7 +21,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from nsac_jax.core import boosting, propositions, refit
+from nsac_jax.core import boosting, ogb, propositions, refit
 from nsac_jax.core.rules import (
     RuleEnsemble,
     empty_ensemble,
@@ -244,7 +244,8 @@ class Trainer(Learner):
     def actor_batch(self, traj, adv: jax.Array) -> boosting.Batch:
         """The boosting step's data: the rollout's n = S * E states x [n, d], targets (actions
         [n], advantages [n] (normalised if ``normalize_advantages``), behaviour log-probs [n, A],
-        legal actions [n, A]), uniform weights, and per-feature quantile thresholds."""
+        legal actions [n, A]), uniform weights, per-feature quantile thresholds, and x sorted per
+        feature (once, for the thresholds and the search)."""
         c = self.config
         n = c.steps_per_update
         adv = adv.reshape(n)
@@ -252,10 +253,11 @@ class Trainer(Learner):
             adv = normalize_advantages(adv)
         x = traj.obs.reshape(n, self.obs_dim)
         mask = self.legal(traj.mask.reshape(n, self.num_actions))
+        ordered = ogb.sort_batch(x)  # once: the thresholds and the rule search both use it
+        props = propositions.quantile_thresholds(x, c.num_thresholds, sorted_columns=ordered.sorted_x)
         return boosting.Batch(
             x, (traj.action.reshape(n), adv, traj.log_probs.reshape(n, self.num_actions), mask),
-            jnp.full(n, 1.0 / n, jnp.float32),
-            propositions.restrict(propositions.quantile_thresholds(x, c.num_thresholds), self.rule_features),
+            jnp.full(n, 1.0 / n, jnp.float32), propositions.restrict(props, self.rule_features), ordered,
         )
 
     def actor_loss(self, state: TrainState):
