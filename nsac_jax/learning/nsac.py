@@ -29,7 +29,9 @@ from nsac_jax.core.rules import (
     greedy_actions,
     log_probs,
     masked_logits,
+    outputs_to_logits,
     pad_ensemble,
+    rule_outputs,
     sample_actions,
     zero_where_illegal,
 )
@@ -53,11 +55,15 @@ def rules_changed(old: RuleEnsemble, new: RuleEnsemble) -> jax.Array:
     return (old.rule_mask != new.rule_mask) | (new.rule_mask & conditions_differ)
 
 
-def batch_kl(batch: boosting.Batch, ensemble: RuleEnsemble) -> jax.Array:
+def batch_kl(batch: boosting.Batch, ensemble: RuleEnsemble, outputs: jax.Array | None = None) -> jax.Array:
     """[] mean over the boosting batch's states of KL(rollout policy || ``ensemble``'s policy),
-    over legal actions (the batch's targets hold the rollout log-probs [n, A] and masks [n, A])."""
+    over legal actions (the batch's targets hold the rollout log-probs [n, A] and masks [n, A]).
+    ``outputs``: ``rule_outputs(ensemble, batch.x)`` [n, A, K] where the caller has them (the
+    same rules under many weights), else computed here."""
     _, _, old_logp, mask = batch.targets
-    new_logp = log_probs(ensemble, batch.x, mask)
+    if outputs is None:
+        outputs = rule_outputs(ensemble, batch.x)
+    new_logp = jax.nn.log_softmax(masked_logits(outputs_to_logits(ensemble, outputs), mask), axis=-1)
     return jnp.mean(jnp.sum(jnp.exp(old_logp) * (zero_where_illegal(old_logp, mask)
                                                  - zero_where_illegal(new_logp, mask)), axis=-1))
 
@@ -73,7 +79,8 @@ def backtrack_into_kl(batch: boosting.Batch, old: RuleEnsemble, new: RuleEnsembl
     steps = jnp.append(0.5 ** jnp.arange(BACKTRACK_HALVINGS + 1, dtype=new.weights.dtype), 0.0)
     w_old = jnp.where(old.rule_mask, old.weights, 0.0)
     weights = w_old + steps[:, None, None] * (new.weights - w_old)  # [T, A, K]
-    kls = jax.vmap(lambda w: batch_kl(batch, new.replace(weights=w)))(weights)
+    outputs = rule_outputs(new, batch.x)  # the same rules at every t: evaluated once
+    kls = jax.vmap(lambda w: batch_kl(batch, new.replace(weights=w), outputs))(weights)
     within = (kls <= max_kl).at[-1].set(True)   # t = 0 always: its KL is 0 up to rounding
     return weights[jnp.argmax(within)]
 
