@@ -229,15 +229,47 @@ def solar_gains(weather: hw.Weather, b: BuildingParams) -> tuple[jax.Array, jax.
 
 
 def solve_network(system: jax.Array, rhs: jax.Array) -> jax.Array:
-    """``system^-1 rhs`` for the (2Z, 2Z) network system and (2Z, m) right-hand sides.
-
-    One zone: the explicit 2 x 2 inverse (the system is diagonally dominant, so its determinant
-    has no cancellation), about 2x the speed of the batched LU under vmap; more zones: LU.
-    """
-    if system.shape[0] != 2:
-        return jnp.linalg.solve(system, rhs)
+    """``system^-1 rhs`` for the one-zone (2, 2) network system and (2, m) right-hand sides: the
+    explicit 2 x 2 inverse (the system is diagonally dominant, so its determinant has no
+    cancellation), about 2x the speed of the batched LU under vmap."""
     (a, b), (c, d) = system[0], system[1]
     return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - c * rhs[0]]) / (a * d - b * c)
+
+
+def gauss_jordan(system: jax.Array, rhs: jax.Array) -> jax.Array:
+    """``system^-1 rhs`` for a strictly diagonally dominant (Z, Z) system and (Z, m) right-hand
+    sides, by Gauss-Jordan elimination without pivoting (dominance makes every pivot positive
+    and the elimination stable), unrolled over the Z pivots: elementwise work XLA vectorises
+    across vmapped envs, where a batched LU runs one small factorisation after another."""
+    z = system.shape[0]
+    tableau = jnp.concatenate([system, rhs], axis=1)  # (Z, Z + m)
+    for k in range(z):
+        pivot_row = tableau[k] / tableau[k, k]
+        tableau = (tableau - tableau[:, k:k + 1] * pivot_row[None, :]).at[k].set(pivot_row)
+    return tableau[:, z:]
+
+
+def solve_zones(air_system: jax.Array, coupling: jax.Array, mass_diag: jax.Array,
+                rhs: jax.Array) -> jax.Array:
+    """The multi-zone network solve with the mass nodes eliminated first.
+
+    The (2Z, 2Z) system is ``[[S_aa, diag(c)], [diag(c), diag(m)]]``: each mass node couples only
+    to its own air node, so ``x_m = (r_m - c x_a) / m`` and the air nodes solve the (Z, Z)
+    Schur complement ``(S_aa - diag(c^2 / m)) x_a = r_a - c r_m / m``, still strictly diagonally
+    dominant (``c^2 / m < |c|``), by :func:`gauss_jordan`.
+
+    Args:
+        air_system: (Z, Z) ``S_aa``; coupling: (Z,) ``c``; mass_diag: (Z,) ``m``.
+        rhs: (2Z, m) right-hand sides, air rows then mass rows.
+
+    Returns:
+        (2Z, m) solutions, air then mass nodes.
+    """
+    z = mass_diag.shape[0]
+    r_air, r_mass = rhs[:z], rhs[z:]
+    schur = air_system - jnp.diag(coupling * coupling / mass_diag)
+    x_air = gauss_jordan(schur, r_air - (coupling / mass_diag)[:, None] * r_mass)
+    return jnp.concatenate([x_air, (r_mass - coupling[:, None] * x_air) / mass_diag[:, None]])
 
 
 def thermal_step(temps: jax.Array, t_out: jax.Array, q_air: jax.Array, q_mass: jax.Array,
@@ -261,15 +293,17 @@ def thermal_step(temps: jax.Array, t_out: jax.Array, q_air: jax.Array, q_mass: j
     z = b.c_air.shape[0]
     g_air = b.ua_window + b.ua_vent * occupancy
     l_aa = jnp.diag(g_air + b.ua_air_mass + b.ua_zone.sum(1)) - b.ua_zone
-    l_am = -jnp.diag(b.ua_air_mass)
-    l_mm = jnp.diag(b.ua_wall + b.ua_air_mass)
-    lap = jnp.block([[l_aa, l_am], [l_am, l_mm]])
     cap = jnp.concatenate([b.c_air, b.c_mass])
-    system = jnp.diag(cap) + DT_SECONDS * lap
     rhs = cap * temps + DT_SECONDS * (jnp.concatenate([g_air, b.ua_wall]) * t_out
                                       + jnp.concatenate([q_air, q_mass]))
     inject = DT_SECONDS * jnp.concatenate([jnp.eye(z), jnp.zeros((z, z))])
-    sol = solve_network(system, jnp.concatenate([rhs[:, None], inject], axis=1))
+    rhs = jnp.concatenate([rhs[:, None], inject], axis=1)
+    coupling, mass_diag = -DT_SECONDS * b.ua_air_mass, b.c_mass + DT_SECONDS * (b.ua_wall + b.ua_air_mass)
+    if z == 1:
+        sol = solve_network(jnp.block([[b.c_air + DT_SECONDS * l_aa, coupling[:, None]],
+                                       [coupling[None, :], mass_diag[:, None]]]), rhs)
+    else:
+        sol = solve_zones(jnp.diag(b.c_air) + DT_SECONDS * l_aa, coupling, mass_diag, rhs)
     free, response = sol[:, 0], sol[:, 1:]           # (2Z,), (2Z, Z)
     gain = response[:z]                              # (Z, Z) air temperature per W
     own = jnp.diag(gain)

@@ -32,6 +32,30 @@ def test_network_solve_matches_numpy_on_the_building_systems():
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-6 * np.abs(want).max())
 
 
+def test_five_zone_solve_matches_numpy_on_random_networks():
+    """Mass nodes eliminated, then Gauss-Jordan on the air nodes, equals float64 LU of the whole
+    (10, 10) system, on random networks of the building's scale (every zone coupled to every
+    other, stronger than the 5-zone building's ring and core), as accurately as float32 LU."""
+    rng = np.random.default_rng(1)
+    z = 5
+    for _ in range(200):
+        c_air, c_mass = 10.0 ** rng.uniform(5, 7, z), 10.0 ** rng.uniform(6, 8, z)
+        to_out, air_mass, wall = (10.0 ** rng.uniform(1, 3.5, z) for _ in range(3))
+        between = np.triu(10.0 ** rng.uniform(0, 3, (z, z)), 1)
+        between = between + between.T
+        l_aa = np.diag(to_out + air_mass + between.sum(1)) - between
+        coupling = -hvac.DT_SECONDS * air_mass
+        mass_diag = c_mass + hvac.DT_SECONDS * (wall + air_mass)
+        air_system = np.diag(c_air) + hvac.DT_SECONDS * l_aa
+        full = np.block([[air_system, np.diag(coupling)], [np.diag(coupling), np.diag(mass_diag)]])
+        rhs = rng.normal(0, 1, (2 * z, 1 + z)) * 10.0 ** rng.uniform(3, 8, (1, 1 + z))
+        got = np.asarray(hvac.solve_zones(*(jnp.asarray(a, jnp.float32) for a in (air_system, coupling, mass_diag, rhs))))
+        want = np.linalg.solve(full, rhs)
+        # normwise per column, as float32 LU of the whole system reaches (3e-7 of the column's max here)
+        err = np.abs(got - want) / np.abs(want).max(0)
+        assert err.max() < 2e-6, err.max()
+
+
 @pytest.mark.parametrize("num_zones", [1, 5])
 def test_energy_balance_without_gains(num_zones):
     """No heat from nothing: stored heat changes by exactly the heat exchanged with outdoors,
