@@ -1,13 +1,18 @@
 """Training throughput of NSAC against a plain neural PPO in one harness, on CartPole-v1.
 
 Both learners run through ``nsac_jax.running.runner.run_training`` (vmapped seeds, compiled chunks,
-compile time excluded) with the same rollout shape (E envs x S steps per update); PPO uses
-64x64 tanh MLPs for actor and critic. Also: 8-seed vs 1-seed wall time, peak memory (RSS) of an
-8-seed NSAC run in a fresh process, and jitted batch inference of a 12-rule policy against the
-MLP actor on 100,000 states. Targets (issue 3): NSAC >= PPO env steps/s; 8 seeds <= 3x the wall
-time of 1 seed; 8-seed peak memory < 2 GiB. Writes benchmarks/results/throughput.json.
+compile time excluded) with the same rollout shape (E envs x S steps per update) at each seed
+count (``--seeds``, default 1, 8 and 32), in ``--rounds`` rounds over all of them, the fastest
+round kept per learner and seed count (two single runs on this 2-core machine gave PPO at 8
+seeds 318k and 153k env steps/s); PPO uses 64x64 tanh MLPs for actor and critic and
+purejaxrl's fast schedule, 4 epochs of 4 minibatches (256 of the 1,024 samples). Also: the
+8-seed vs 1-seed wall time, peak memory (RSS) of an 8-seed NSAC run in a fresh process, and
+jitted batch inference of a 12-rule policy against the MLP actor on 100,000 states. Targets
+(issue 19): NSAC >= PPO env steps/s at every seed count; 8-seed peak memory < 2 GiB. Writes
+benchmarks/results/throughput.json. Time it on a quiet machine: the load average at the end is
+recorded with the figures.
 
-    python benchmarks/throughput.py [--total-steps 131072]
+    python benchmarks/throughput.py [--total-steps 131072] [--seeds 1 8 32] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -77,20 +82,40 @@ def inference_timing(num_states: int = 100_000, repeats: int = 20) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--total-steps", type=int, default=131_072, help="env steps per seed for each timed run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32], help="seed counts to time (1 and 8 always)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds over every run, the fastest kept (default 3)")
     args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
     steps = args.total_steps
+    seed_counts = sorted({1, 8, *args.seeds})
+    if seed_counts[0] < 1:
+        parser.error(f"--seeds must be >= 1, got {seed_counts[0]}")
     nsac = NSACConfig(env="CartPole-v1", num_envs=E, rollout_steps=S, total_steps=steps)
-    ppo = PPOConfig(env="CartPole-v1", num_envs=E, rollout_steps=S, total_steps=steps, minibatch_size=256, num_epochs=10)
-    runs = [timed_run("nsac", nsac, 1), timed_run("nsac", nsac, 8), timed_run("ppo", ppo, 1), timed_run("ppo", ppo, 8)]
+    ppo = PPOConfig(env="CartPole-v1", num_envs=E, rollout_steps=S, total_steps=steps, minibatch_size=256, num_epochs=4)
+    all_runs = []
+    for r in range(args.rounds):  # NSAC and PPO back to back at each count, so both see the same machine
+        for seeds in seed_counts:
+            for algo, config in (("nsac", nsac), ("ppo", ppo)):
+                all_runs.append({**timed_run(algo, config, seeds), "round": r, "load_average": os.getloadavg()[0]})
+                print(f"round {r + 1}: {algo} {seeds} seeds: {all_runs[-1]['env_steps_per_second']:.0f} env steps/s",
+                      flush=True)
+    best = {}
+    for run in all_runs:  # per learner and seed count, the fastest round
+        key = (run["algo"], run["seeds"])
+        if key not in best or run["env_steps_per_second"] > best[key]["env_steps_per_second"]:
+            best[key] = run
+    runs = list(best.values())
     mem = subprocess.run([sys.executable, "-c", PEAK_MEMORY_SNIPPET, str(steps)], capture_output=True, text=True,
                          env={**os.environ}, timeout=1800)
     peak = int(mem.stdout.strip().splitlines()[-1]) if mem.returncode == 0 else None
     by = {(r["algo"], r["seeds"]): r for r in runs}
     result = {
         "env": "CartPole-v1", "num_envs": E, "rollout_steps": S, "env_steps_per_seed": steps,
-        "runs": runs,
-        "nsac_vs_ppo_steps_per_second_1_seed": by["nsac", 1]["env_steps_per_second"] / by["ppo", 1]["env_steps_per_second"],
-        "nsac_vs_ppo_steps_per_second_8_seeds": by["nsac", 8]["env_steps_per_second"] / by["ppo", 8]["env_steps_per_second"],
+        "runs": runs, "all_runs": all_runs,
+        "ppo_schedule": {"num_epochs": ppo.num_epochs, "minibatch_size": ppo.minibatch_size},
+        "nsac_vs_ppo_steps_per_second": {
+            str(n): by["nsac", n]["env_steps_per_second"] / by["ppo", n]["env_steps_per_second"] for n in seed_counts},
         "nsac_8_vs_1_seed_wall_ratio": by["nsac", 8]["train_seconds"] / by["nsac", 1]["train_seconds"],
         "nsac_8_seed_peak_rss_bytes": peak,
         "inference": inference_timing(),
@@ -101,8 +126,9 @@ def main() -> None:
     print(f"{'learner':8s} {'seeds':>5s} {'train s':>8s} {'env steps/s':>12s}")
     for r in runs:
         print(f"{r['algo']:8s} {r['seeds']:5d} {r['train_seconds']:8.1f} {r['env_steps_per_second']:12.0f}")
-    print(f"NSAC/PPO steps/s: 1 seed {result['nsac_vs_ppo_steps_per_second_1_seed']:.2f}, 8 seeds {result['nsac_vs_ppo_steps_per_second_8_seeds']:.2f} (target >= 1)")
-    print(f"NSAC 8-seed / 1-seed wall time: {result['nsac_8_vs_1_seed_wall_ratio']:.2f} (target <= 3)")
+    ratios = ", ".join(f"{n} seeds {r:.2f}" for n, r in result["nsac_vs_ppo_steps_per_second"].items())
+    print(f"NSAC/PPO steps/s: {ratios} (target >= 1 at each)")
+    print(f"NSAC 8-seed / 1-seed wall time: {result['nsac_8_vs_1_seed_wall_ratio']:.2f}")
     print(f"NSAC 8-seed peak RSS: {peak / 2**30:.2f} GiB (target < 2)" if peak else f"peak memory run failed: {mem.stderr[-500:]}")
     inf = result["inference"]["seconds_per_batch"]
     print(f"inference on 100k states: rules {inf['rules_12_per_action'] * 1e3:.2f} ms, MLP {inf['mlp_64x64'] * 1e3:.2f} ms")
