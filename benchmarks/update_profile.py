@@ -32,6 +32,7 @@ compare the shares, and rerun on a quiet machine before quoting absolute figures
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -88,26 +89,49 @@ def stage_functions(trainer):
     }
 
 
-def profile_cell(env_id: str, seeds: int, warm_updates: int, repeats: int) -> dict:
-    config = make_config("nsac", env_id, 1)
-    config = make_config("nsac", env_id, warm_updates * config.steps_per_update)
+@dataclasses.dataclass
+class PreparedCell:
+    """A trained state's stage inputs and each stage jitted and vmapped over the seeds, ready to
+    time (``time_stages``); ``record`` describes the cell."""
+
+    functions: dict
+    inputs: tuple
+    record: dict
+
+
+def prepare_cell(env_id: str, seeds: int, warm_updates: int, stages: tuple[str, ...] = STAGES,
+                 **overrides) -> PreparedCell:
+    """Train ``seeds`` seeds of ``env_id``'s preset (with config ``overrides``) for ``warm_updates``
+    updates and jit ``stages`` on that state."""
+    config = make_config("nsac", env_id, 1, **overrides)
+    config = make_config("nsac", env_id, warm_updates * config.steps_per_update, **overrides)
     outcome = run_training(config, seeds, 0, log=lambda m: None)
     trainer, state = outcome.trainer, outcome.state
-    prepare, stages = stage_functions(trainer)
-    inputs = jax.jit(jax.vmap(prepare))(state)
-    ms = {}
-    for name in STAGES:
-        fn = jax.jit(jax.vmap(stages[name]))
-        # the gradient stage is subtracted from the search stage, which recomputes it
-        ms[name] = 1e3 * best_time(fn, inputs, repeats)
-    ms["search"] -= ms["gradient"]
-    overhead = ms["boost step"] - (ms["gradient"] + ms["search"] + ms["refit"])
-    return {"env": env_id, "seeds": seeds, "num_envs": config.num_envs, "rollout_steps": config.rollout_steps,
-            "num_rules": config.num_rules, "max_conditions": config.max_conditions,
-            "num_thresholds": config.num_thresholds, "obs_dim": trainer.obs_dim, "num_actions": trainer.num_actions,
-            "rules_used": int(jnp.sum(state.ensemble.rule_mask)) / seeds, "ms": ms,
-            "replacement_overhead_ms": overhead,
-            "env_steps_per_second": seeds * config.steps_per_update / (ms["update"] / 1e3),
+    prepare, functions = stage_functions(trainer)
+    record = {"env": env_id, "seeds": seeds, "num_envs": config.num_envs, "rollout_steps": config.rollout_steps,
+              "steps_per_update": config.steps_per_update, "num_rules": config.num_rules,
+              "max_conditions": config.max_conditions, "num_thresholds": config.num_thresholds,
+              "obs_dim": trainer.obs_dim, "num_actions": trainer.num_actions,
+              "rules_used": int(jnp.sum(state.ensemble.rule_mask)) / seeds}
+    return PreparedCell({name: jax.jit(jax.vmap(functions[name])) for name in stages},
+                        jax.jit(jax.vmap(prepare))(state), record)
+
+
+def time_stages(cell: PreparedCell, repeats: int) -> dict:
+    """Milliseconds per stage of a prepared cell, best of ``repeats`` (search less its gradient)."""
+    ms = {name: 1e3 * best_time(fn, cell.inputs, repeats) for name, fn in cell.functions.items()}
+    if "gradient" in ms and "search" in ms:
+        ms["search"] -= ms["gradient"]  # the search stage recomputes the gradient
+    return ms
+
+
+def profile_cell(env_id: str, seeds: int, warm_updates: int, repeats: int) -> dict:
+    """Every stage of one cell -> its record with ``ms`` per stage and the derived figures."""
+    cell = prepare_cell(env_id, seeds, warm_updates)
+    ms = time_stages(cell, repeats)
+    return {**cell.record, "ms": ms,
+            "replacement_overhead_ms": ms["boost step"] - (ms["gradient"] + ms["search"] + ms["refit"]),
+            "env_steps_per_second": seeds * cell.record["steps_per_update"] / (ms["update"] / 1e3),
             "jax_version": jax.__version__, "cpu_count": os.cpu_count(), "load_average": os.getloadavg()[0]}
 
 
