@@ -1,6 +1,6 @@
 """HVAC benchmark: surrogate speed, calibration errors and yearly returns vs real Sinergym.
 
-    .venv/bin/python benchmarks/hvac.py [--real] [--out benchmarks/results/hvac.json]
+    .venv/bin/python benchmarks/hvac.py [--real] [--out benchmarks/results/hvac.json] [--speed-only]
 
 Reports
 * surrogate env steps/s, 1,024 envs vmapped in a jitted scan (``HVAC-1Zone-v0``,
@@ -139,6 +139,18 @@ def same_ranking(a: list[float], b: list[float]) -> bool:
     return list(np.argsort(a)) == list(np.argsort(b))
 
 
+def update_speeds(path: Path) -> None:
+    """Measure both surrogates' steps/s again and write them into the result file ``path``."""
+    result = json.loads(path.read_text())
+    real = result["real_sinergym_steps_per_second_recorded"]
+    for env_id in ("HVAC-1Zone-v0", "HVAC-5Zone-v0"):
+        speed = surrogate_steps_per_second(env_id)
+        result.setdefault(env_id, {}).update(steps_per_second_1024_envs=round(speed),
+                                             speedup_vs_real=round(speed / real))
+        print(f"{env_id}: {speed:,.0f} env steps/s with 1,024 envs, {speed / real:,.0f}x real Sinergym", flush=True)
+    write_json_atomic(path, result)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--real", action="store_true",
@@ -146,7 +158,15 @@ def main() -> None:
     parser.add_argument("--train-years", type=float, default=20.0,
                         help="simulated years of NSAC/PPO training per seed (0 skips training)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/hvac.json")
+    parser.add_argument("--speed-only", action="store_true",
+                        help="measure only the surrogates' steps/s again, into the existing --out file "
+                             "(its other figures, e.g. a --real run's, are kept)")
     args = parser.parse_args()
+    if args.speed_only:
+        if not args.out.exists():
+            parser.error(f"--speed-only: no result file {args.out} to update (run without --speed-only first)")
+        update_speeds(args.out)
+        return
     recording = np.load(hvac_calibrate.TRACE)
     calibration = json.loads(hvac.CALIBRATED_1ZONE.read_text())["report"]
     real_constant = hvac_calibrate.real_returns().round(1).tolist()
