@@ -11,7 +11,7 @@ import pytest
 from conftest import tiny_fields
 
 from nsac_jax.core import boosting
-from nsac_jax.core.rules import empty_ensemble, log_probs
+from nsac_jax.core.rules import empty_ensemble, log_probs, rule_outputs
 from nsac_jax.learning.config import NSACConfig
 from nsac_jax.learning.nsac import batch_kl, make_train
 
@@ -45,6 +45,9 @@ def test_batch_kl_matches_numpy_over_legal_actions(seed):
     want = np.mean([sum(np.exp(old_logp[i, j]) * (old_logp[i, j] - new_logp[i, j]) for j in range(a) if mask[i, j])
                     for i in range(n)])
     assert float(batch_kl(batch, ensemble)) == pytest.approx(want, rel=1e-4, abs=1e-7)
+    # the rule outputs handed in (as backtracking does for its step sizes) give the very same KL
+    outputs = rule_outputs(ensemble, jnp.asarray(x))
+    assert float(batch_kl(batch, ensemble, outputs)) == float(batch_kl(batch, ensemble))
 
 
 @functools.cache
