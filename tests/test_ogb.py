@@ -106,7 +106,8 @@ def _jitted():
         return basis, ogb.project_off(basis, g)
 
     def scores(extent, g_perp, basis, x, props):
-        return ogb.refinement_scores(extent, g_perp, basis, ogb.sort_batch(x), props, EPS)
+        batch = ogb.sort_batch(x)
+        return ogb.refinement_scores(extent, ogb.order_statistics(g_perp, basis, batch), batch, props, EPS)
 
     def greedy(x, g_perp, basis, props):
         return ogb.greedy_search(ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C))
@@ -378,17 +379,6 @@ def brute_beam(x, props, outputs, mask, g, width):
             return None
         best = max(best, top)
     return best
-
-
-@functools.cache
-def _own_and_presorted_search(width):
-    search = ogb.greedy_search if width == 1 else ogb.beam_search
-
-    def both(x, g_perp, basis, props):
-        problem = ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C, width)
-        return search(problem), search(problem.replace(sorted=ogb.sort_batch(x)))
-
-    return jax.jit(both)
 
 
 @settings(max_examples=15, deadline=None)

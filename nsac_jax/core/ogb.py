@@ -135,27 +135,14 @@ def order_statistics(g_perp: jax.Array, basis: jax.Array, batch: SortedBatch) ->
     return OrderedStatistics(g[batch.order], basis[batch.order])
 
 
-def refinement_scores(
-    extent: jax.Array,
-    g_perp: jax.Array,
-    basis: jax.Array,
-    batch: SortedBatch,
-    props: Propositions,
-    eps: float,
-) -> jax.Array:
+def refinement_scores(extent: jax.Array, ordered: OrderedStatistics, batch: SortedBatch,
+                      props: Propositions, eps: float) -> jax.Array:
     """Objective of ``extent & (x_j <= t)`` and ``extent & (x_j >= t)`` for every candidate.
 
-    extent [n] 0/1, g_perp [n] (or [n, A]: the multi-output objective), basis [n, K] -> scores
-    [d, T, 2] (last axis: <=, >=), by one prefix sweep per feature over the statistics
-    ``[G_perp columns (M), 1, B (K)]``.
+    extent [n] 0/1, ordered the search's g_perp [n] (or [n, A]: the multi-output objective) and
+    basis [n, K] in sorted order (``order_statistics``) -> scores [d, T, 2] (last axis: <=, >=),
+    by one prefix sweep per feature over the statistics ``[G_perp columns (M), 1, B (K)]``.
     """
-    return ordered_refinement_scores(extent, order_statistics(g_perp, basis, batch), batch, props, eps)
-
-
-def ordered_refinement_scores(extent: jax.Array, ordered: OrderedStatistics, batch: SortedBatch,
-                              props: Propositions, eps: float) -> jax.Array:
-    """``refinement_scores`` on statistics already in sorted order (``order_statistics``): extent
-    [n] -> scores [d, T, 2]."""
     m = ordered.g.shape[-1]
 
     def per_feature(order, sorted_x, g, basis, thresholds, le_valid, ge_valid):
@@ -257,7 +244,7 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry):
         c, extent, conj, _ = carry
-        scores = ordered_refinement_scores(extent, ordered, batch, props, eps).reshape(-1)
+        scores = refinement_scores(extent, ordered, batch, props, eps).reshape(-1)
         best = first_best(scores, rank)
         improves = scores[best] > conj.score
         feature, threshold, sign = _decode(best, props)
@@ -306,7 +293,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry, c):
         extents, beam, alive, best = carry
-        scores = jax.vmap(lambda e: ordered_refinement_scores(e, ordered, batch, props, eps))(extents)
+        scores = jax.vmap(lambda e: refinement_scores(e, ordered, batch, props, eps))(extents)
         scores = jnp.where(alive[:, None, None, None], scores, -jnp.inf).reshape(-1)
         top_scores, top = jax.lax.top_k(scores, width)
         parent, candidate = jnp.divmod(top, scores.shape[0] // width)
