@@ -58,6 +58,7 @@ from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.util.files import write_json_atomic, write_text_atomic
 
 RESULTS = Path(__file__).parent / "results"
+TARGET_SEEDS = 10  # seeds a family needs before its mean counts as meeting a return target
 PAPER_ENVS = {
     "classic_control": ("CartPole-v1", "MountainCar-v0", "Acrobot-v1"),
     "tabular": ("Blackjack-v1", "Postman-v0"),
@@ -216,12 +217,13 @@ def tree_points(env: str) -> list[dict]:
 
 
 def pareto_summary(env: str, points: list[dict], target: float | None, learned_only: bool = False) -> dict:
-    """The smallest measured policy meeting the return target, else the smallest size at the best
-    return and the best return within the parameter target (references excluded; with
-    ``learned_only`` also the batches started from a policy file, such as the imitated RBC)."""
+    """The smallest measured policy meeting the return target on at least :data:`TARGET_SEEDS`
+    seeds (the issue's "10 seeds each"; a 4-seed screen is a point, not a claim), else the smallest
+    size at the best return and the best return within the parameter target (references excluded;
+    with ``learned_only`` also the batches started from a policy file, such as the imitated RBC)."""
     ours = [p for p in points if not p.get("reference") and not (learned_only and "started_from" in p)]
     size = PARAMETER_TARGETS.get(env)
-    met = [p for p in ours if target is not None and p["return"] >= target]
+    met = [p for p in ours if target is not None and p["return"] >= target and (p["seeds"] or 0) >= TARGET_SEEDS]
     within = [p for p in ours if size is not None and p["parameters"] <= size]
     return {"env": env, "return_target": target, "parameter_target": size,
             "smallest_meeting_return": min(met, key=lambda p: p["parameters"]) if met else None,

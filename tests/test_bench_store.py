@@ -136,3 +136,15 @@ def test_pareto_counts_robustness_batches_and_sets_controller_started_ones_apart
     learned = interpretability.pareto_summary("HVAC-1Zone-v0", points, -3471.6, learned_only=True)
     assert summary["smallest_meeting_return"]["parameters"] == 88.0
     assert learned["smallest_meeting_return"]["parameters"] == 470.0
+
+
+def test_pareto_claims_a_return_target_only_on_ten_seeds():
+    """A 4-seed screen above the target is a point of the picture, not the smallest policy meeting it."""
+    from benchmarks import interpretability
+
+    points = [{"family": "shared K=2 C=3", "parameters": 7.0, "return": 499.0, "seeds": 4},
+              {"family": "pruned", "parameters": 13.0, "return": 499.5, "seeds": 10},
+              {"family": "SYMPOL (published, nodes)", "parameters": 5.0, "return": 500.0, "seeds": None, "reference": True}]
+    summary = interpretability.pareto_summary("CartPole-v1", points, 495.0)
+    assert summary["smallest_meeting_return"]["family"] == "pruned"
+    assert summary["best_return_within_size"]["family"] == "pruned"
