@@ -56,6 +56,33 @@ def test_count_bonus_matches_a_dict_of_counts_over_successive_rollouts(seed, bin
     np.testing.assert_array_equal(np.asarray(counts), dense)
 
 
+@given(st.integers(0, 2**31 - 1), st.sampled_from([7, 4096]))
+@settings(max_examples=20, deadline=None)
+def test_pair_counts_match_a_dict_keyed_by_state_and_action(seed, buckets):
+    """With actions the counted key is (cell codes..., action): one state tried with two actions
+    is two cells, and each transition's bonus is that pair's count after the rollout."""
+    rng = np.random.default_rng(seed)
+    counts = jnp.zeros(buckets, jnp.float32)
+    reference: dict[int, int] = {}
+    for _ in range(2):
+        obs = rng.integers(-1, 2, (5, 2, 2)).astype(np.float32)
+        actions = rng.integers(0, 3, (5, 2))
+        counts, bonus = count_bonus(counts, jnp.asarray(obs), 1.5, 1.0, jnp.asarray(actions, jnp.int32))
+        keys = [_fnv_reference([*o.astype(np.int64), a]) % buckets for o, a in zip(obs.reshape(-1, 2), actions.reshape(-1))]
+        for k in keys:
+            reference[k] = reference.get(k, 0) + 1
+        np.testing.assert_allclose(np.asarray(bonus).ravel(), [1.5 / math.sqrt(reference[k]) for k in keys], rtol=1e-6)
+    assert float(counts.sum()) == 20
+
+
+def test_one_state_with_two_actions_is_counted_apart():
+    obs = jnp.zeros((4, 1, 1))
+    _, state_bonus = count_bonus(jnp.zeros(64), obs, 1.0, 1.0)
+    _, pair_bonus = count_bonus(jnp.zeros(64), obs, 1.0, 1.0, jnp.array([[0], [1], [1], [1]]))
+    np.testing.assert_allclose(np.asarray(state_bonus).ravel(), [0.5] * 4)
+    np.testing.assert_allclose(np.asarray(pair_bonus).ravel(), [1.0] + [1 / math.sqrt(3)] * 3, rtol=1e-6)
+
+
 def test_known_counts_on_a_toy_trajectory():
     # one env, states 0, 0, 1, 0 then 1, 1: bonus 1/sqrt of the count after the rollout's own visits
     counts = jnp.zeros(2**10, jnp.float32)
@@ -78,6 +105,18 @@ def test_trainer_counts_every_reached_state_across_updates(tiny):
         assert float(metrics["reward_max"]) in (-1.0, 20.0, 40.0, 60.0)  # the env's reward, without the bonus
 
 
+def test_trainer_counts_state_action_pairs_of_the_rollout(tiny):
+    """count_actions: the counts hold the (obs, action) pairs of the rollout (not next_obs)."""
+    config = NSACConfig(env="Postman-Fixed-v0", count_bonus=5.0, count_actions=True, count_buckets=4096, **tiny(2, **FAST))
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.key(3))
+    _, traj, env_reward, after = jax.jit(trainer.rollout)(jax.random.key(4), state)
+    buckets = np.asarray(cell_bucket(traj.obs, 1.0, 4096, traj.action)).ravel()
+    np.testing.assert_array_equal(np.asarray(after.visit_counts), np.bincount(buckets, minlength=4096))
+    np.testing.assert_allclose(np.asarray(traj.reward - env_reward).ravel(),
+                               5.0 / np.sqrt(np.bincount(buckets, minlength=4096)[buckets]), rtol=1e-6)
+
+
 def test_count_fields_are_validated():
     with pytest.raises(ValueError, match="count_bonus"):
         make_trainer(NSACConfig(count_bonus=-1.0))
@@ -85,6 +124,10 @@ def test_count_fields_are_validated():
         make_trainer(NSACConfig(count_bin=0.0))
     with pytest.raises(ValueError, match="count_buckets"):
         make_trainer(NSACConfig(count_buckets=0))
+    with pytest.raises(ValueError, match="count_actions"):
+        make_trainer(NSACConfig(count_actions=True))
+    with pytest.raises(ValueError, match="count_actions"):
+        make_trainer(NSACConfig(count_bonus=1.0, count_actions=1))
     with pytest.raises(ValueError, match="count_features"):
         make_trainer(NSACConfig(env="Postman-v0", count_features=("letter9_status",)))
     statuses = tuple(f"letter{i}_status" for i in range(3))

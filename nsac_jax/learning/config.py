@@ -48,7 +48,9 @@ class NSACConfig(ConfigBase):
     Exploration: ``count_bonus`` > 0 adds ``count_bonus / sqrt(n)`` to the reward the critic
     learns, ``n`` the running count of the reached state's cell (``count_bin`` wide per feature,
     of the features ``count_features`` names, all when empty; hashed into ``count_buckets``
-    buckets; :mod:`nsac_jax.learning.exploration`).
+    buckets; :mod:`nsac_jax.learning.exploration`); with ``count_actions`` it counts (state,
+    action) pairs instead and pays ``count_bonus / sqrt(n(s, a))`` to the transition taking
+    ``a`` in ``s``.
     ``stagger_envs``: before training, env ``i`` of ``num_envs`` takes ``i/num_envs`` of an episode
     of random actions (:func:`nsac_jax.learning.rollout.stagger`, not counted in ``total_steps``),
     so one rollout spans the episode (for HVAC: every season) instead of one date.
@@ -108,6 +110,7 @@ class NSACConfig(ConfigBase):
     count_bin: float | None = None
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
+    count_actions: bool = False
     kl_target: float = 0.0
     max_kl: float | None = None
     max_kl_refit: bool | None = None
@@ -160,8 +163,10 @@ class NSACConfig(ConfigBase):
         check_choice("rule_basis", self.rule_basis, RULE_BASES)
         check_hidden("critic_hidden", self.critic_hidden)
         for name in ("normalize_advantages", "normalize_critic_obs", "replacement", "critic_cyclic_time", "stagger_envs",
-                     "max_kl_refit"):
+                     "max_kl_refit", "count_actions"):
             check_bool(name, getattr(self, name))
+        if self.count_actions and not self.count_bonus:
+            raise ValueError("count_actions: counts (state, action) pairs for the count bonus; set count_bonus > 0 with it")
         check_env(self.env)
         check_action_mask(self.action_mask, spec)
         self._check_feature_names("actor_exclude", spec)

@@ -129,7 +129,7 @@ class TrainState:
     critic_params: Any
     critic_opt_state: Any
     obs_stats: RunningStats
-    visit_counts: jax.Array  # [count_buckets] (1 when count_bonus == 0): visits per state cell
+    visit_counts: jax.Array  # [count_buckets] (1 when count_bonus == 0): visits per state cell (or per (cell, action) pair)
     kl_coef: jax.Array  # [] the KL coefficient of the next update (adapted when kl_target > 0)
     key: jax.Array
     update: jax.Array
@@ -242,9 +242,11 @@ class Trainer(Learner):
 
         runner, traj = collect(key, self.env, self.env_params, state.runner, act, c.rollout_steps)
         env_reward = traj.reward
-        if c.count_bonus > 0:
-            counted = traj.next_obs[..., self.count_columns] if c.count_features else traj.next_obs
-            counts, bonus = count_bonus(state.visit_counts, counted, c.count_bonus, c.count_bin)
+        if c.count_bonus > 0:   # reached states, or (state, action) pairs with count_actions
+            counted = traj.obs if c.count_actions else traj.next_obs
+            counted = counted[..., self.count_columns] if c.count_features else counted
+            counts, bonus = count_bonus(state.visit_counts, counted, c.count_bonus, c.count_bin,
+                                        traj.action if c.count_actions else None)
             traj, state = traj.replace(reward=env_reward + bonus), state.replace(visit_counts=counts)
         return runner, traj, env_reward, state
 
