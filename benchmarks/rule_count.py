@@ -32,6 +32,18 @@ BLACKJACK_OPTIMUM = -0.04311310541347685  # envs.blackjack.optimal_policy_value 
 RETURN_TARGETS = {"CartPole-v1": 495.0, "Acrobot-v1": -85.0, "MountainCar-v0": -115.0,
                   "Blackjack-v1": BLACKJACK_OPTIMUM - 0.01}
 PARAMETER_TARGETS = {"CartPole-v1": 25, "Acrobot-v1": 50, "MountainCar-v0": 40, "Blackjack-v1": 30}
+HVAC_ENVS = ("HVAC-1Zone-v0", "HVAC-5Zone-v0")
+
+
+def return_target(env: str) -> float:
+    """The greedy return a cell of ``env`` must reach: :data:`RETURN_TARGETS`, or for an HVAC
+    surrogate the mean of Table 1's NSAC cell (no worse than the paper-default policy)."""
+    if env in RETURN_TARGETS:
+        return RETURN_TARGETS[env]
+    cell = Store(RESULTS / "table1.json").data["cells"].get(f"{env}|nsac")
+    if cell is None:
+        raise SystemExit(f"rule_count.py: no NSAC cell of {env} in table1.json to take the return target from")
+    return cell["return_mean"]
 
 
 def cell_key(env: str, basis: str, rules: int, conditions: int, steps: int, seeds: int) -> str:
@@ -47,7 +59,7 @@ def report(cells: dict) -> str:
     ordered = sorted(cells.values(), key=lambda c: (c["env"], c["config"]["rule_basis"], c["config"]["num_rules"],
                                                     c["config"]["max_conditions"], c["env_steps_per_seed"]))
     for c in ordered:
-        target = RETURN_TARGETS[c["env"]]
+        target = return_target(c["env"])
         hits = sum(r >= target for r in c["return_per_seed"])
         lines.append(f"| {c['env']} | {c['config']['rule_basis']} | {c['config']['num_rules']} | {c['config']['max_conditions']} | "
                      f"{c['env_steps_per_seed']:,} | {c['seeds']} | {c['return_mean']:.4g} ± {c['return_std']:.3g} | {hits}/{c['seeds']} | "
@@ -55,19 +67,20 @@ def report(cells: dict) -> str:
     lines += ["", "## Smallest setting meeting the return target (mean over seeds)", "",
               "| env | basis | K | C | seeds | greedy return | parameters | parameter target |", "|---|---|---|---|---|---|---|---|"]
     for env in sorted({c["env"] for c in ordered}):
-        met = [c for c in ordered if c["env"] == env and c["return_mean"] >= RETURN_TARGETS[env]]
+        met = [c for c in ordered if c["env"] == env and c["return_mean"] >= return_target(env)]
+        size_target = f"<= {PARAMETER_TARGETS[env]}" if env in PARAMETER_TARGETS else "—"
         if not met:
-            lines.append(f"| {env} | none of the cells tried | | | | | | <= {PARAMETER_TARGETS[env]} |")
+            lines.append(f"| {env} | none of the cells tried | | | | | | {size_target} |")
             continue
         c = min(met, key=lambda c: c["parameters_mean"])
         lines.append(f"| {env} | {c['config']['rule_basis']} | {c['config']['num_rules']} | {c['config']['max_conditions']} | "
-                     f"{c['seeds']} | {c['return_mean']:.4g} | {c['parameters_mean']:.1f} | <= {PARAMETER_TARGETS[env]} |")
+                     f"{c['seeds']} | {c['return_mean']:.4g} | {c['parameters_mean']:.1f} | {size_target} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", required=True, choices=sorted(RETURN_TARGETS))
+    ap.add_argument("--env", required=True, choices=sorted(RETURN_TARGETS) + list(HVAC_ENVS))
     ap.add_argument("--basis", nargs="+", default=["per_action"], choices=["per_action", "shared"])
     ap.add_argument("--rules", nargs="+", type=int, default=[1, 2, 3, 4, 6, 8, 12])
     ap.add_argument("--conditions", nargs="+", type=int, default=[3])
