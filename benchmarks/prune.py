@@ -15,7 +15,8 @@ policy already below it is pruned with drop 0), on ``--episodes`` episodes of se
 measures the pruned policy on ``--holdout`` fresh episodes (seed 1), because pruning selects on
 the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). On Blackjack every
 return is the exact expected return (``nsac prune`` measures it so), and the held-out columns repeat
-it. ``--max-block`` is ``nsac prune``'s (several rules per measurement). Writes
+it. ``--max-block`` and ``--candidates`` are ``nsac prune``'s (several rules per measurement; rules
+tried one at a time before a seed stops). Writes
 ``benchmarks/results/prune/<env>.json`` (per seed) and ``<env>.md``, and the pruned policies
 ``<env>/policy_seed*.json`` (with ``--tag T``: ``<env>@T.json``, ``<env>@T.md`` and ``<env>@T/``, so a
 second batch of policies, e.g. of another training variant, is kept beside the first). Rerunning
@@ -72,11 +73,13 @@ def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
 
 
-def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float) -> dict:
+def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float,
+               candidates: int = 3) -> dict:
     """Prune one policy file down to the return ``target``."""
     policy = RulePolicy.load(path)
     before = policy_return(policy, env, episodes, 0)
-    result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block)
+    result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block,
+                          candidates=candidates)
     result.policy.save(out)
     return {"policy": _relative(path),
             "parameters_before": policy.complexity()["parameters"],
@@ -85,7 +88,7 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "holdout_before": policy_return(policy, env, holdout, 1),
             "holdout_after": policy_return(result.policy, env, holdout, 1),
             "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
-            "max_block": max_block, "target": target}
+            "max_block": max_block, "target": target, "candidates": candidates}
 
 
 def table(env: str, rows: dict, episodes: int, holdout: int, target: float) -> str:
@@ -115,6 +118,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=None, help="episodes to prune on (default 100; HVAC 1)")
     ap.add_argument("--holdout", type=int, default=None, help="held-out episodes (default 100; HVAC 5)")
     ap.add_argument("--max-block", type=int, default=1, help="most rules removed per measurement (nsac prune --max-block)")
+    ap.add_argument("--candidates", type=int, default=3, help="rules tried before a seed stops (nsac prune --candidates)")
     ap.add_argument("--max-seeds", type=int, default=None, help="prune only the first N saved policies")
     ap.add_argument("--policies", type=Path, default=None,
                     help="folder of policy_seed*.json (default: benchmarks/results/classic_control/<env>)")
@@ -140,13 +144,14 @@ def main() -> None:
     # a stored seed is reused only if it pruned this very policy file the same way; rows of another
     # --policies folder are dropped, so the table never mixes two batches
     rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == _relative(wanted[seed])
-            and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target}
+            and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target
+            and r.get("candidates", 3) == args.candidates}
     for path in paths[:args.max_seeds]:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
             continue
         rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / name / path.name, args.max_block,
-                                 target)
+                                 target, args.candidates)
         r = rows[seed]
         print(f"seed {seed}: {r['parameters_before']} -> {r['parameters_after']} parameters, return "
               f"{r['return_before']:.4f} -> {r['return_after']:.4f} (held out {r['holdout_before']:.4f} -> {r['holdout_after']:.4f})",

@@ -66,7 +66,8 @@ def test_prune_refuses_bad_arguments(tmp_path, capsys):
     for argv, word in ((["--policy", str(tmp_path / "none.json"), "--env", ENV], "cannot read"),
                        (["--policy", path, "--env", "Acrobot-v1"], "not for --env 'Acrobot-v1'"),
                        (["--policy", path, "--env", ENV, "--max-drop", "-1"], "--max-drop"),
-                       (["--policy", path, "--env", ENV, "--max-drop", "nan"], "--max-drop")):
+                       (["--policy", path, "--env", ENV, "--max-drop", "nan"], "--max-drop"),
+                       (["--policy", path, "--env", ENV, "--candidates", "0"], "--candidates")):
         assert cli.main(["prune", *argv, "--out", str(tmp_path / "o.json")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and word in err

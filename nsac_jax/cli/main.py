@@ -201,6 +201,8 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     pr.add_argument("--max-block", type=_int_at_least(1), default=1, help="most rules removed per return measurement: "
                     "the block doubles after a kept removal and halves after a rejected one (for policies of "
                     "hundreds of rules, whose one-rule-per-measurement pruning takes long)")
+    pr.add_argument("--candidates", type=_int_at_least(1), default=3, help="rules tried one at a time, best ranked "
+                    "first, before pruning stops because none keeps the return within the bound")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
@@ -378,7 +380,7 @@ def cmd_prune(args) -> None:
     policy = _load_policy(args.policy)
     log = lambda line: print(line, file=sys.stderr)  # noqa: E731
     result = prune_policy(policy, args.env, args.max_drop, args.episodes, args.states, args.seed,
-                          max_block=args.max_block, log=log)
+                          candidates=args.candidates, max_block=args.max_block, log=log)
     write_text_atomic(args.out, result.policy.to_json() + "\n")
     before, after = policy.complexity()["parameters"], result.policy.complexity()["parameters"]
     print(f"wrote {args.out}: {before} -> {after} parameters, greedy return {result.original_return:.3f} -> "
