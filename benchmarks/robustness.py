@@ -84,7 +84,24 @@ VARIANTS: dict[str, dict] = {
     "rbc_start_k4": {**RBC_START, "num_rules": 4},
     # growth into the free slots only: no RBC rule can be swapped out
     "rbc_start_k4_grow": {**RBC_START, "num_rules": 4, "replacement": False},
+    # small learned HVAC policies (compact-policy issue), from no rules, each step within a KL of
+    # 0.01: unbounded, shared K = 4 collapsed on both surrogates (rule_count.json, 10 seeds:
+    # 1-zone -6,756, 5-zone -30,690), since with few slots nearly every change is a replacement
+    "k2_kl": {"num_rules": 2, "max_kl": 0.01, "max_kl_refit": True},
+    "shared_k6_kl": {"rule_basis": "shared", "num_rules": 6, "max_kl": 0.01, "max_kl_refit": True},
+    # the same budget with rules on what a building operator's schedule reads: the calendar and
+    # the outdoor temperature (the critic still sees everything). A 4-seed screen of 2 rules per
+    # action on every feature conditioned on wind speed, solar radiation and the previous
+    # setpoint and demand rate (greedy -10,540, stochastic -4,635)
+    "k2_calendar": {"num_rules": 2, "max_kl": 0.01, "max_kl_refit": True,
+                    "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
 }
+CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
+
+
+def not_read(env_id: str, read: tuple[str, ...]) -> tuple[str, ...]:
+    """The env's features other than ``read``: an ``actor_exclude`` that leaves the rules only those."""
+    return tuple(name for name in envs.spec(env_id).feature_names if name not in read)
 
 BATCHES = (0, 100)
 SEEDS = 10
@@ -92,8 +109,11 @@ HVAC_EPISODES = 5  # one-year greedy episodes per seed, as Table 1
 
 
 def variant_overrides(variant: str, env_id: str) -> dict:
-    """The config overrides of ``variant`` for ``env_id`` (``{env}`` in a string value is the env)."""
-    return {k: v.format(env=env_id) if isinstance(v, str) else v for k, v in VARIANTS[variant].items()}
+    """The config overrides of ``variant`` for ``env_id`` (``{env}`` in a string value is the env; a
+    callable value is called with the env)."""
+    def resolve(v):
+        return v.format(env=env_id) if isinstance(v, str) else v(env_id) if callable(v) else v
+    return {k: resolve(v) for k, v in VARIANTS[variant].items()}
 
 
 def targets(env_id: str) -> tuple[float | None, float | None]:
@@ -104,13 +124,15 @@ def targets(env_id: str) -> tuple[float | None, float | None]:
 
 
 def summary(per_seed: list[float], env_id: str) -> dict:
-    """Mean, worst seed, 10th percentile and seeds below the worst-seed bound of one batch."""
+    """Mean, worst seed, 10th percentile and seeds below the worst-seed bound of one batch; ``met``
+    is None for an env without targets (HVAC: judged against Table 1 and the controllers)."""
     values = np.asarray(per_seed)
     mean_target, bound = targets(env_id)
     below = None if bound is None else int(np.sum(values < bound))
+    met = None if mean_target is None and bound is None else bool(
+        (mean_target is None or values.mean() >= mean_target) and (bound is None or below == 0))
     return {"mean": float(values.mean()), "worst": float(values.min()), "p10": float(np.percentile(values, 10)),
-            "below_bound": below, "mean_target": mean_target, "bound": bound,
-            "met": bool((mean_target is None or values.mean() >= mean_target) and (bound is None or below == 0))}
+            "below_bound": below, "mean_target": mean_target, "bound": bound, "met": met}
 
 
 def controller_returns(env_id: str, base: int, episodes: int) -> dict:
@@ -174,7 +196,7 @@ def markdown(store: Store) -> str:
         seeds = ", ".join(fmt(v, None, digits) for v in cell["return_per_seed"])
         lines.append(f"| {variant} | {env_id} | {base}-{int(base) + cell['seeds'] - 1} | {fmt(s['mean'], None, digits + 1)} | "
                      f"{fmt(s['worst'], None, digits)} | {fmt(s['p10'], None, digits)} | {s['below_bound'] if s['bound'] is not None else '—'} | "
-                     f"{goal} | {'yes' if s['met'] else 'no'} | {seeds} | {cell['wall_seconds']:.0f} |")
+                     f"{goal} | {'—' if s['met'] is None else 'yes' if s['met'] else 'no'} | {seeds} | {cell['wall_seconds']:.0f} |")
     return "\n".join(lines + controllers_markdown(store)) + "\n"
 
 
