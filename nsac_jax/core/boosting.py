@@ -45,7 +45,9 @@ class SearchConfig:
     newton_steps: damped Newton steps per refit; replacement: swap rules once full;
     grow_only: the caller guarantees a free slot in every ensemble (a supervised fit), so the step
     only searches, inserts and refits once; shared: one rule basis for every action (the
-    ensemble then holds the same rules in every action's row; module docstring).
+    ensemble then holds the same rules in every action's row; module docstring); fixed_slots:
+    the first ``fixed_slots`` slots of every action are never replaced (their weights are still
+    refit), e.g. the NSAC actor's intercept in slot 0.
     """
 
     search: str = "greedy"
@@ -56,6 +58,7 @@ class SearchConfig:
     replacement: bool = True
     grow_only: bool = False
     shared: bool = False
+    fixed_slots: int = 0
 
 
 @struct.dataclass
@@ -72,16 +75,18 @@ class Batch:
     sorted: ogb.SortedBatch | None = None
 
 
-def select_slots(ensemble: RuleEnsemble, shared: bool = False) -> tuple[jax.Array, jax.Array]:
+def select_slots(ensemble: RuleEnsemble, shared: bool = False, fixed_slots: int = 0) -> tuple[jax.Array, jax.Array]:
     """Per action the slot to fill: first free one, else the weakest used rule (smallest ``|w|``;
-    ``shared``: smallest ``||W[:, k]||``, the same slot for every action). -> ([A], full [A])."""
+    ``shared``: smallest ``||W[:, k]||``, the same slot for every action) outside the first
+    ``fixed_slots`` slots. -> ([A], full [A])."""
     free = ~ensemble.rule_mask
     full = ~jnp.any(free, axis=-1)
     first_free = jnp.argmax(free, axis=-1)
     strength = jnp.abs(ensemble.weights)
     if shared:
         strength = jnp.broadcast_to(jnp.sqrt(jnp.sum(strength**2, axis=0)), strength.shape)
-    weakest = jnp.argmin(jnp.where(ensemble.rule_mask, strength, jnp.inf), axis=-1)
+    replaceable = ensemble.rule_mask & (jnp.arange(ensemble.num_rules) >= fixed_slots)
+    weakest = jnp.argmin(jnp.where(replaceable, strength, jnp.inf), axis=-1)
     return jnp.where(full, weakest, first_free).astype(jnp.int32), full
 
 
@@ -171,7 +176,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     must meet to be kept (the NSAC actor's bound on the KL to the rollout policy); growth into
     free slots is always kept."""
     actions = jnp.arange(ensemble.num_actions)
-    slots, full = select_slots(ensemble, cfg.shared)
+    slots, full = select_slots(ensemble, cfg.shared, cfg.fixed_slots)
 
     def grow(base):
         """OGB-search one rule per action (or one shared rule) on ``base``, put it into ``slots`` and refit."""

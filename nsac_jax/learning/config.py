@@ -45,6 +45,9 @@ class NSACConfig(ConfigBase):
     actor loss with L2 penalty ``actor_reg`` and KL penalty ``kl_coef`` to the rollout policy (the
     trust region), entropy bonus ``entropy_coef``, ``replacement`` of the weakest rule once full;
     ``actor_exclude`` names observation features the rules may not test (the critic still sees them).
+    ``intercept``: slot 0 of every action holds the rule "always" from the start and is never
+    replaced, so every action has a bias (one of its ``num_rules``); without it a state no rule
+    covers has every logit 0, and the greedy choice falls to action 0 (lowest index on ties).
     Exploration: ``count_bonus`` > 0 adds ``count_bonus / sqrt(n)`` to the reward the critic
     learns, ``n`` the running count of the reached state's cell (``count_bin`` wide per feature,
     of the features ``count_features`` names, all when empty; hashed into ``count_buckets``
@@ -111,6 +114,7 @@ class NSACConfig(ConfigBase):
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
     count_actions: bool = False
+    intercept: bool = False
     kl_target: float = 0.0
     max_kl: float | None = None
     max_kl_refit: bool | None = None
@@ -163,8 +167,12 @@ class NSACConfig(ConfigBase):
         check_choice("rule_basis", self.rule_basis, RULE_BASES)
         check_hidden("critic_hidden", self.critic_hidden)
         for name in ("normalize_advantages", "normalize_critic_obs", "replacement", "critic_cyclic_time", "stagger_envs",
-                     "max_kl_refit", "count_actions"):
+                     "max_kl_refit", "count_actions", "intercept"):
             check_bool(name, getattr(self, name))
+        if self.intercept and self.num_rules < 2:
+            raise ValueError(f"intercept: takes one of the num_rules slots; expected num_rules >= 2, got {self.num_rules}")
+        if self.intercept and self.init_policy:
+            raise ValueError("intercept: the actor starts from init_policy's rules; give one or the other")
         if self.count_actions and not self.count_bonus:
             raise ValueError("count_actions: counts (state, action) pairs for the count bonus; set count_bonus > 0 with it")
         check_env(self.env)

@@ -153,6 +153,7 @@ class Trainer(Learner):
         return boosting.SearchConfig(
             search=c.search, beam_width=c.beam_width, eps=c.ogb_eps, reg=c.actor_reg,
             newton_steps=c.newton_steps, replacement=c.replacement, shared=c.rule_basis == "shared",
+            fixed_slots=int(c.intercept),
         )
 
     @property
@@ -166,11 +167,13 @@ class Trainer(Learner):
         return np.array([self.spec.feature_names.index(name) for name in self.config.count_features])
 
     def initial_ensemble(self) -> RuleEnsemble:
-        """[A, K, C]: the ``init_policy``'s rules in the config's slots, else the empty ensemble
+        """[A, K, C]: the ``init_policy``'s rules in the config's slots, else the empty ensemble,
+        with ``intercept`` the rule "always" (no conditions, weight 0) in slot 0 of every action
         (constants, also when ``init`` is traced: the file is read on the host)."""
         c = self.config
         if not c.init_policy:
-            return empty_ensemble(self.num_actions, c.num_rules, c.max_conditions)
+            empty = empty_ensemble(self.num_actions, c.num_rules, c.max_conditions)
+            return empty.replace(rule_mask=empty.rule_mask.at[:, 0].set(True)) if c.intercept else empty
         with jax.ensure_compile_time_eval():
             return pad_ensemble(c.load_init_policy(self.spec).ensemble, c.num_rules, c.max_conditions)
 
