@@ -95,6 +95,21 @@ VARIANTS: dict[str, dict] = {
     # setpoint and demand rate (greedy -10,540, stochastic -4,635)
     "k2_calendar": {"num_rules": 2, "max_kl": 0.01, "max_kl_refit": True,
                     "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    # the same without the KL bound: on exogenous features a greedy policy cannot lock itself into
+    # a state of its own making (the collapses above conditioned on the previous setpoint)
+    "k2_calendar_free": {"num_rules": 2, "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    # one set of 4 rules for all actions on those features: the RBC's shape (a default setpoint
+    # and a seasonal one) is 2 shared rules
+    "shared_k4_calendar": {"rule_basis": "shared", "num_rules": 4, "max_kl": 0.01, "max_kl_refit": True,
+                           "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    # with an intercept (slot 0 "always", never replaced): in those two batches the greedy policy
+    # met ties, taken as action 0 (heat 12 / cool 30, the coldest), on up to 61% of its states
+    # where no rule held; the intercept is one of the K slots, so K = 3 is 2 learned rules
+    "k3_calendar_intercept": {"num_rules": 3, "intercept": True, "max_kl": 0.01, "max_kl_refit": True,
+                              "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    "shared_k5_calendar_intercept": {"rule_basis": "shared", "num_rules": 5, "intercept": True, "max_kl": 0.01,
+                                     "max_kl_refit": True,
+                                     "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
 }
 CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
 
