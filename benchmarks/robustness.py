@@ -110,6 +110,10 @@ VARIANTS: dict[str, dict] = {
     "shared_k5_calendar_intercept": {"rule_basis": "shared", "num_rules": 5, "intercept": True, "max_kl": 0.01,
                                      "max_kl_refit": True,
                                      "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    # two more shared rules: K = 5 missed Table 1's cells by 20.5 (1-zone) and 18.1 (5-zone)
+    "shared_k7_calendar_intercept": {"rule_basis": "shared", "num_rules": 7, "intercept": True, "max_kl": 0.01,
+                                     "max_kl_refit": True,
+                                     "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
 }
 CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
 
