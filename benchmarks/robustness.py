@@ -50,7 +50,11 @@ from nsac_jax.util.files import write_bytes_atomic, write_text_atomic
 ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "Blackjack-v1", "HVAC-1Zone-v0", "HVAC-5Zone-v0")
 # (mean target, worst-seed bound); Blackjack's come from its exact optimum.
 TARGETS = {"CartPole-v1": (495.0, 475.0), "Acrobot-v1": (-85.0, -90.0), "MountainCar-v0": (-110.0, -130.0)}
-RBC_START = {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", "max_kl": 0.01, "max_kl_refit": True}
+BOUNDED = {"max_kl": 0.01, "max_kl_refit": True}  # every actor step within a batch KL of 0.01
+RBC_START = {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", **BOUNDED}
+CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
+# the rules test only those features (the critic still sees every one)
+ON_CALENDAR = {"actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)}
 VARIANTS: dict[str, dict] = {
     "baseline": {},
     # PPO's adaptive KL coefficient (target 0.01, PPO's d_targ), starting from the fixed 5
@@ -67,7 +71,7 @@ VARIANTS: dict[str, dict] = {
     "max_kl_0.03": {"max_kl": 0.03},
     # the bound on every step: refits and growth backtracked into KL <= 0.01 too (with it on,
     # CartPole's largest per-update KLs, 0.10-0.56, came from refits)
-    "max_kl_refit": {"max_kl": 0.01, "max_kl_refit": True},
+    "max_kl_refit": BOUNDED,
     # the same with a looser bound: on Acrobot max_kl_refit meets both batches' targets but its
     # seeds 0-9 mean (-83.86) is below the unbounded -81.96
     "max_kl_refit_0.02": {"max_kl": 0.02, "max_kl_refit": True},
@@ -87,40 +91,35 @@ VARIANTS: dict[str, dict] = {
     # small learned HVAC policies (compact-policy issue), from no rules, each step within a KL of
     # 0.01: unbounded, shared K = 4 collapsed on both surrogates (rule_count.json, 10 seeds:
     # 1-zone -6,756, 5-zone -30,690), since with few slots nearly every change is a replacement
-    "k2_kl": {"num_rules": 2, "max_kl": 0.01, "max_kl_refit": True},
-    "shared_k6_kl": {"rule_basis": "shared", "num_rules": 6, "max_kl": 0.01, "max_kl_refit": True},
+    "k2_kl": {"num_rules": 2, **BOUNDED},
+    "shared_k6_kl": {"rule_basis": "shared", "num_rules": 6, **BOUNDED},
     # the same budget with rules on what a building operator's schedule reads: the calendar and
-    # the outdoor temperature (the critic still sees everything). A 4-seed screen of 2 rules per
-    # action on every feature conditioned on wind speed, solar radiation and the previous
-    # setpoint and demand rate (greedy -10,540, stochastic -4,635)
-    "k2_calendar": {"num_rules": 2, "max_kl": 0.01, "max_kl_refit": True,
-                    "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    # the outdoor temperature. A 4-seed screen of 2 rules per action on every feature conditioned
+    # on wind speed, solar radiation and the previous setpoint and demand rate (greedy -10,540,
+    # stochastic -4,635)
+    "k2_calendar": {"num_rules": 2, **BOUNDED, **ON_CALENDAR},
     # the same without the KL bound: on exogenous features a greedy policy cannot lock itself into
     # a state of its own making (the collapses above conditioned on the previous setpoint)
-    "k2_calendar_free": {"num_rules": 2, "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    "k2_calendar_free": {"num_rules": 2, **ON_CALENDAR},
     # one set of 4 rules for all actions on those features: the RBC's shape (a default setpoint
     # and a seasonal one) is 2 shared rules
-    "shared_k4_calendar": {"rule_basis": "shared", "num_rules": 4, "max_kl": 0.01, "max_kl_refit": True,
-                           "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    "shared_k4_calendar": {"rule_basis": "shared", "num_rules": 4, **BOUNDED, **ON_CALENDAR},
     # with an intercept (slot 0 "always", never replaced): in those two batches the greedy policy
     # met ties, taken as action 0 (heat 12 / cool 30, the coldest), on up to 61% of its states
     # where no rule held; the intercept is one of the K slots, so K = 3 is 2 learned rules
-    "k3_calendar_intercept": {"num_rules": 3, "intercept": True, "max_kl": 0.01, "max_kl_refit": True,
-                              "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
-    "shared_k5_calendar_intercept": {"rule_basis": "shared", "num_rules": 5, "intercept": True, "max_kl": 0.01,
-                                     "max_kl_refit": True,
-                                     "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    "k3_calendar_intercept": {"num_rules": 3, "intercept": True, **BOUNDED, **ON_CALENDAR},
+    "shared_k5_calendar_intercept": {"rule_basis": "shared", "num_rules": 5, "intercept": True,
+                                     **BOUNDED, **ON_CALENDAR},
     # two more shared rules: K = 5 missed Table 1's cells by 20.5 (1-zone) and 18.1 (5-zone)
-    "shared_k7_calendar_intercept": {"rule_basis": "shared", "num_rules": 7, "intercept": True, "max_kl": 0.01,
-                                     "max_kl_refit": True,
-                                     "actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)},
+    "shared_k7_calendar_intercept": {"rule_basis": "shared", "num_rules": 7, "intercept": True,
+                                     **BOUNDED, **ON_CALENDAR},
 }
-CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
 
 
 def not_read(env_id: str, read: tuple[str, ...]) -> tuple[str, ...]:
     """The env's features other than ``read``: an ``actor_exclude`` that leaves the rules only those."""
     return tuple(name for name in envs.spec(env_id).feature_names if name not in read)
+
 
 BATCHES = (0, 100)
 SEEDS = 10
