@@ -53,7 +53,8 @@ import numpy as np
 
 from benchmarks.bench_common import Store
 from benchmarks.prune import batch_stores
-from benchmarks.rule_count import PARAMETER_TARGETS, RETURN_TARGETS
+from benchmarks.rule_count import HVAC_ENVS, PARAMETER_TARGETS, RETURN_TARGETS
+from benchmarks.rule_count import return_target as rule_count_target
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.util.files import write_json_atomic, write_text_atomic
 
@@ -148,11 +149,10 @@ def _table(reports: list[dict], missing: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def return_target(env: str, report: dict | None) -> float | None:
-    """The env's return target; HVAC: the current NSAC cell's mean return (no worse than it)."""
-    if env in RETURN_TARGETS:
-        return RETURN_TARGETS[env]
-    return report["return_mean"] if report and env.startswith("HVAC") else None
+def return_target(env: str) -> float | None:
+    """The env's return target (``rule_count.return_target``: HVAC, Table 1's NSAC cell), None
+    for an env without one (Postman)."""
+    return rule_count_target(env) if env in RETURN_TARGETS or env in HVAC_ENVS else None
 
 
 def pareto_points(env: str, report: dict | None) -> list[dict]:
@@ -299,7 +299,7 @@ def pareto(reports: list[dict], envs_: list[str], out: Path) -> None:
         pts = pareto_points(env, report)
         if not pts:
             continue
-        target = return_target(env, report)
+        target = return_target(env)
         points[env] = pts
         summaries.append(pareto_summary(env, pts, target))
         learned.append(pareto_summary(env, pts, target, learned_only=True))

@@ -18,6 +18,8 @@ MountainCar >= -115, Blackjack within 0.01 of the optimum -0.0431; parameters Ca
 from __future__ import annotations
 
 import argparse
+import functools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +37,14 @@ PARAMETER_TARGETS = {"CartPole-v1": 25, "Acrobot-v1": 50, "MountainCar-v0": 40, 
 HVAC_ENVS = ("HVAC-1Zone-v0", "HVAC-5Zone-v0")
 
 
+@functools.cache
 def return_target(env: str) -> float:
     """The greedy return a cell of ``env`` must reach: :data:`RETURN_TARGETS`, or for an HVAC
-    surrogate the mean of Table 1's NSAC cell (no worse than the paper-default policy)."""
+    surrogate the mean of Table 1's NSAC cell (no worse than the paper-default policy; read once
+    per process)."""
     if env in RETURN_TARGETS:
         return RETURN_TARGETS[env]
-    cell = Store(RESULTS / "table1.json").data["cells"].get(f"{env}|nsac")
+    cell = json.loads((RESULTS / "table1.json").read_text())["cells"].get(f"{env}|nsac")
     if cell is None:
         raise SystemExit(f"rule_count.py: no NSAC cell of {env} in table1.json to take the return target from")
     return cell["return_mean"]

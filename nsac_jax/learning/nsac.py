@@ -129,7 +129,7 @@ class TrainState:
     critic_params: Any
     critic_opt_state: Any
     obs_stats: RunningStats
-    visit_counts: jax.Array  # [count_buckets] (1 when count_bonus == 0): visits per state cell (or per (cell, action) pair)
+    visit_counts: jax.Array  # [count_buckets] (1 when count_bonus == 0): visits per cell (count_actions: per pair)
     kl_coef: jax.Array  # [] the KL coefficient of the next update (adapted when kl_target > 0)
     key: jax.Array
     update: jax.Array
