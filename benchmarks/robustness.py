@@ -55,6 +55,8 @@ RBC_START = {"init_policy": "benchmarks/results/hvac_policies/{env}_rbc.json", *
 CALENDAR_AND_OUTDOOR = ("month", "day_of_month", "hour", "outdoor_temperature")
 # the rules test only those features (the critic still sees every one)
 ON_CALENDAR = {"actor_exclude": lambda env_id: not_read(env_id, CALENDAR_AND_OUTDOOR)}
+# one set of rules for every action on those features, with an intercept, every step KL-bounded
+SHARED_ON_CALENDAR = {"rule_basis": "shared", "intercept": True, **BOUNDED, **ON_CALENDAR}
 VARIANTS: dict[str, dict] = {
     "baseline": {},
     # PPO's adaptive KL coefficient (target 0.01, PPO's d_targ), starting from the fixed 5
@@ -108,11 +110,15 @@ VARIANTS: dict[str, dict] = {
     # met ties, taken as action 0 (heat 12 / cool 30, the coldest), on up to 61% of its states
     # where no rule held; the intercept is one of the K slots, so K = 3 is 2 learned rules
     "k3_calendar_intercept": {"num_rules": 3, "intercept": True, **BOUNDED, **ON_CALENDAR},
-    "shared_k5_calendar_intercept": {"rule_basis": "shared", "num_rules": 5, "intercept": True,
-                                     **BOUNDED, **ON_CALENDAR},
+    "shared_k5_calendar_intercept": {**SHARED_ON_CALENDAR, "num_rules": 5},
     # two more shared rules: K = 5 missed Table 1's cells by 20.5 (1-zone) and 18.1 (5-zone)
-    "shared_k7_calendar_intercept": {"rule_basis": "shared", "num_rules": 7, "intercept": True,
-                                     **BOUNDED, **ON_CALENDAR},
+    "shared_k7_calendar_intercept": {**SHARED_ON_CALENDAR, "num_rules": 7},
+    # K = 5 with the critic seeing the time of year cyclically (sin/cos of hour, day and month;
+    # the rules still test the raw features), and K = 6 without it
+    "shared_k5_calendar_intercept_cyclic": {**SHARED_ON_CALENDAR, "num_rules": 5, "critic_cyclic_time": True},
+    "shared_k6_calendar_intercept": {**SHARED_ON_CALENDAR, "num_rules": 6},
+    # the presets with that critic input
+    "critic_cyclic": {"critic_cyclic_time": True},
 }
 
 
