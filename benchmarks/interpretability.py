@@ -36,8 +36,8 @@ the optimum, HVAC no worse than the current NSAC cell; parameters CartPole <= 25
 
     .venv/bin/python benchmarks/interpretability.py [--visited 2000] [--extra MountainCar-v0=/tmp/mc]
 
-The committed ``rules/`` files were written with ``--extra`` for the 10-seed batches of the current
-presets: ``MountainCar-v0=benchmarks/results/policies/MountainCar-v0``,
+The committed ``rules/`` files were written with one ``--extra`` flag each for the 10-seed batches
+of the current presets: ``MountainCar-v0=benchmarks/results/policies/MountainCar-v0``,
 ``Blackjack-v1=benchmarks/results/policies/Blackjack-v1`` and
 ``HVAC-{1,5}Zone-v0=benchmarks/results/robustness/baseline/HVAC-{1,5}Zone-v0/seed0``.
 """
