@@ -192,7 +192,8 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
         jnp.zeros(ensemble.num_actions),
     )
-    reduced = refit_weights(set_rule(ensemble, actions, slots, unused, jnp.zeros_like(full)), batch, sample_loss, cfg)
+    # The reduced ensemble starts from the previous ensemble's refit weights, which are closer to its optimum.
+    reduced = refit_weights(set_rule(previous, actions, slots, unused, jnp.zeros_like(full)), batch, sample_loss, cfg)
     grown, conj = grow(reduced)
     previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg, cfg.shared)
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared)

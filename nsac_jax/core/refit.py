@@ -31,6 +31,7 @@ SampleLoss = Callable[[jax.Array, Any], jax.Array]  # (F_i [A], target_i) -> sca
 ScoreDerivatives = Callable[[jax.Array, Any], tuple[jax.Array, jax.Array]]  # -> (gradient [A], Hessian [A, A])
 
 LINE_SEARCH_HALVINGS = 12
+DECREMENT_ULPS = 8  # a Newton step predicted to lower the loss by less than this many ulps of it is not taken
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,9 +125,9 @@ def newton_refit(
     loss_of = lambda w: total_loss(w, rule_mask, outputs, sample_loss, targets, sample_weight, reg)  # noqa: E731
     derivatives = jax.vmap(score_derivatives(sample_loss))
 
-    def line_search(w, current, direction):
+    def line_search(w, current, direction, converged):
         """Largest step in 1, 1/2, ..., 2^-LINE_SEARCH_HALVINGS that lowers the loss ``current``
-        (= loss_of(w)), else 0. -> (step, the loss after it)."""
+        (= loss_of(w)), else 0; none is tried when ``converged``. -> (step, the loss after it)."""
 
         def untried(carry):
             k, _, _, accepted = carry
@@ -138,7 +139,8 @@ def newton_refit(
             accepted = jnp.isfinite(trial) & (trial < current)
             return k + 1, jnp.where(accepted, alpha, 0.5 * alpha), trial, accepted
 
-        init = (jnp.zeros((), jnp.int32), jnp.ones((), w.dtype), current, jnp.zeros((), bool))
+        start = jnp.where(converged, LINE_SEARCH_HALVINGS + 1, 0).astype(jnp.int32)
+        init = (start, jnp.ones((), w.dtype), current, jnp.zeros((), bool))
         _, alpha, trial, accepted = jax.lax.while_loop(untried, try_step, init)
         return jnp.where(accepted, alpha, 0.0), jnp.where(accepted, trial, current)
 
@@ -165,7 +167,11 @@ def newton_refit(
         eigval = jnp.maximum(eigval, jnp.maximum(min_curvature, 1e-6 * jnp.max(jnp.abs(eigval))))
         direction = -(eigvec @ ((eigvec.T @ grad) / eigval)).reshape(num_a, num_k)
         direction = jnp.where(jnp.isfinite(direction) & rule_mask, direction, 0.0)
-        step_size, loss = line_search(w, current, direction)
+        # Newton decrement: the step's predicted decrease is -grad . direction / 2. Below a few
+        # ulps of the loss no trial step can show a lower loss in this precision: stop here.
+        decrement = -jnp.dot(grad, direction.reshape(-1))
+        converged = 0.5 * decrement <= DECREMENT_ULPS * jnp.finfo(w.dtype).eps * jnp.abs(current)
+        step_size, loss = line_search(w, current, direction, converged)
         return w + step_size * direction, loss, step_size > 0
 
     # A step that finds no lower loss leaves w unchanged, so every later step would too: stop.
