@@ -20,7 +20,9 @@ tried one at a time before a seed stops). Writes
 ``benchmarks/results/prune/<env>.json`` (per seed) and ``<env>.md``, and the pruned policies
 ``<env>/policy_seed*.json`` (with ``--tag T``: ``<env>@T.json``, ``<env>@T.md`` and ``<env>@T/``, so a
 second batch of policies, e.g. of another training variant, is kept beside the first). Rerunning
-skips a stored seed only when it pruned the same policy file with the same ``--max-block``; rows
+skips a stored seed only when it pruned the same policy file (path and SHA-256 of its content, so
+a retrained policy saved to the same path is pruned again; rows stored before the hash was
+recorded count as another file) with the same ``--max-block``; rows
 of another ``--policies`` folder are dropped. ``--target`` prunes down to another return bound
 (e.g. an HVAC batch of policies far above the env's target, down to the Table 1 NSAC cell, the
 compact-policy issue's bound), recorded per seed; a stored seed of another bound is pruned again.
@@ -36,6 +38,7 @@ compact-policy issue's bound), recorded per seed; a stored seed of another bound
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import re
 from pathlib import Path
@@ -73,6 +76,12 @@ def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
 
 
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes: which policy a stored row pruned (its path alone may hold a
+    newer policy after a benchmark saved new ones there)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float,
                candidates: int = 3) -> dict:
     """Prune one policy file down to the return ``target``."""
@@ -81,7 +90,7 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
     result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block,
                           candidates=candidates)
     result.policy.save(out)
-    return {"policy": _relative(path),
+    return {"policy": _relative(path), "policy_sha256": file_sha256(path),
             "parameters_before": policy.complexity()["parameters"],
             "parameters_after": result.policy.complexity()["parameters"], "return_before": before,
             "return_after": result.return_mean, "bound": result.bound,
@@ -141,9 +150,10 @@ def main() -> None:
     if not paths:
         ap.exit(2, f"prune.py: --policies: no policy_seed*.json in {source}\n")
     wanted = {re.search(r"seed(\d+)", path.name).group(1): path for path in paths}
-    # a stored seed is reused only if it pruned this very policy file the same way; rows of another
-    # --policies folder are dropped, so the table never mixes two batches
+    # a stored seed is reused only if it pruned this very policy file (same path and content) the same
+    # way; rows of another --policies folder are dropped, so the table never mixes two batches
     rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == _relative(wanted[seed])
+            and r.get("policy_sha256") == file_sha256(wanted[seed])
             and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target
             and r.get("candidates", 3) == args.candidates}
     for path in paths[:args.max_seeds]:
