@@ -1,6 +1,7 @@
 """HVAC benchmark: surrogate speed, calibration errors and yearly returns vs real Sinergym.
 
     .venv/bin/python benchmarks/hvac.py [--real] [--out benchmarks/results/hvac.json] [--speed-only]
+    .venv/bin/python benchmarks/hvac.py --real-policies DIR [DIR ...]
 
 Reports
 * surrogate env steps/s, 1,024 envs vmapped in a jitted scan (``HVAC-1Zone-v0``,
@@ -14,12 +15,15 @@ Reports
   greedy yearly return in the surrogate they were trained on; the NSAC policies are written to
   ``benchmarks/results/hvac_policies/<env>_seed<i>.json``, and with ``--real`` the ones trained
   on ``HVAC-1Zone-v0`` also run for a full year in real Sinergym (``Eplus-5zone-hot-discrete-v1``
-  has the same observation and action names), next to the best constant action there.
+  has the same observation and action names), next to the best constant action there;
+* ``--real-policies DIR ...``: only that last step, for every ``policy_seed*.json`` of each folder
+  (e.g. a robustness batch's saved HVAC-1Zone-v0 policies), merged into the existing ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -126,12 +130,53 @@ def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float 
     return result
 
 
-def real_policy_returns(policy_files: list[Path]) -> list[float]:
-    """Yearly return in real Sinergym of each surrogate-trained policy file (one year each)."""
+def real_policy_return(policy_file: Path) -> float:
+    """Yearly return in real Sinergym of one surrogate-trained policy file (one greedy year)."""
     from nsac_jax.policies.policy import RulePolicy
     from nsac_jax.running.runner import evaluate_policy_file
 
-    return [evaluate_policy_file(RulePolicy.load(f), f"sinergym:{REAL_ID}", 1, 0)["return_mean"] for f in policy_files]
+    return evaluate_policy_file(RulePolicy.load(policy_file), f"sinergym:{REAL_ID}", 1, 0)["return_mean"]
+
+
+def real_policy_returns(policy_files: list[Path]) -> list[float]:
+    """Yearly return in real Sinergym of each surrogate-trained policy file (one year each)."""
+    return [real_policy_return(f) for f in policy_files]
+
+
+def evaluate_policy_folders(path: Path, folders: list[Path]) -> None:
+    """One real-Sinergym year for every ``policy_seed*.json`` of each folder in ``folders``, into
+    ``path``'s ``real.policy_folders[<folder>]``: per file its return and a hash of its content,
+    written after each year (a rerun skips files whose stored hash matches), then the folder's
+    mean, worst and best, next to the best constant action and the rule-based controller."""
+    result = json.loads(path.read_text())
+    real = result["real"]
+    best_constant = float(max(real["constant"]))
+    stored = real.setdefault("policy_folders", {})
+    for folder in folders:
+        files = sorted(folder.glob("policy_seed*.json"), key=lambda f: int(f.stem.removeprefix("policy_seed")))
+        if not files:
+            raise SystemExit(f"--real-policies: no policy_seed*.json in {folder}")
+        name = str(folder.resolve().relative_to(ROOT)) if folder.resolve().is_relative_to(ROOT) else str(folder)
+        entry = stored.setdefault(name, {"files": {}})
+        for f in files:
+            digest = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+            if entry["files"].get(f.name, {}).get("sha256") == digest:
+                continue
+            start = time.perf_counter()
+            entry["files"][f.name] = {"return": real_policy_return(f), "sha256": digest,
+                                      "wall_seconds": round(time.perf_counter() - start, 1)}
+            print(f"{name}/{f.name}: {entry['files'][f.name]['return']:.1f} in real EnergyPlus "
+                  f"({entry['files'][f.name]['wall_seconds']} s)", flush=True)
+            write_json_atomic(path, result)
+        returns = [entry["files"][f.name]["return"] for f in files]
+        entry.update(policies=len(returns), return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
+                     return_worst=float(min(returns)), return_best=float(max(returns)), best_constant=best_constant,
+                     rule_based=real.get("rule_based"),
+                     every_policy_beats_best_constant=bool(min(returns) > best_constant))
+        print(f"{name}: {entry['return_mean']:.1f} +- {entry['return_std']:.1f} (worst {entry['return_worst']:.1f}, "
+              f"best {entry['return_best']:.1f}); best constant {best_constant:.1f}, RBC {real.get('rule_based')}",
+              flush=True)
+        write_json_atomic(path, result)
 
 
 def same_ranking(a: list[float], b: list[float]) -> bool:
@@ -161,7 +206,18 @@ def main() -> None:
     parser.add_argument("--speed-only", action="store_true",
                         help="measure only the surrogates' steps/s again, into the existing --out file "
                              "(its other figures, e.g. a --real run's, are kept)")
+    parser.add_argument("--real-policies", type=Path, nargs="+", metavar="DIR",
+                        help="only run every policy_seed*.json of each DIR for a year in real EnergyPlus, into "
+                             "the existing --out file's real.policy_folders (resumable; ~1-2 min per policy)")
     args = parser.parse_args()
+    if args.real_policies:
+        if not args.out.exists():
+            parser.error(f"--real-policies: no result file {args.out} to update (run without it first)")
+        missing = [str(d) for d in args.real_policies if not d.is_dir()]
+        if missing:
+            parser.error(f"--real-policies: not a folder: {', '.join(missing)}")
+        evaluate_policy_folders(args.out, args.real_policies)
+        return
     if args.speed_only:
         if not args.out.exists():
             parser.error(f"--speed-only: no result file {args.out} to update (run without --speed-only first)")

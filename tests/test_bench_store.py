@@ -148,3 +148,38 @@ def test_pareto_claims_a_return_target_only_on_ten_seeds():
     summary = interpretability.pareto_summary("CartPole-v1", points, 495.0)
     assert summary["smallest_meeting_return"]["family"] == "pruned"
     assert summary["best_return_within_size"]["family"] == "pruned"
+
+
+def test_real_policy_folders_are_resumable_by_file_content(tmp_path, monkeypatch):
+    """benchmarks/hvac.py --real-policies: one real year per policy file, stored after each, and a
+    rerun runs only the files whose content changed (the EnergyPlus year is faked here)."""
+    from benchmarks import hvac
+
+    calls = []
+
+    def fake_year(path):
+        calls.append(path.name)
+        return -float(len(path.read_text()))
+
+    monkeypatch.setattr(hvac, "real_policy_return", fake_year)
+    folder = tmp_path / "batch"
+    folder.mkdir()
+    for seed, text in enumerate(["a" * 7000, "b" * 7500, "c" * 7300]):
+        (folder / f"policy_seed{seed}.json").write_text(text)
+    out = tmp_path / "hvac.json"
+    out.write_text(json.dumps({"real": {"constant": [-9000.0, -7274.1], "rule_based": -5479.4}}))
+    hvac.evaluate_policy_folders(out, [folder])
+    assert calls == ["policy_seed0.json", "policy_seed1.json", "policy_seed2.json"]
+    entry = json.loads(out.read_text())["real"]["policy_folders"][str(folder)]
+    assert entry["return_mean"] == pytest.approx(-7266.666666, rel=1e-9)
+    assert (entry["return_worst"], entry["return_best"], entry["policies"]) == (-7500.0, -7000.0, 3)
+    assert entry["best_constant"] == -7274.1 and entry["rule_based"] == -5479.4
+    assert entry["every_policy_beats_best_constant"] is False
+    hvac.evaluate_policy_folders(out, [folder])
+    assert len(calls) == 3  # nothing changed: nothing runs again
+    (folder / "policy_seed1.json").write_text("d" * 7100)
+    (folder / "policy_seed2.json").write_text("e" * 7200)
+    hvac.evaluate_policy_folders(out, [folder])
+    assert calls[3:] == ["policy_seed1.json", "policy_seed2.json"]
+    entry = json.loads(out.read_text())["real"]["policy_folders"][str(folder)]
+    assert entry["return_worst"] == -7200.0 and entry["every_policy_beats_best_constant"] is True
