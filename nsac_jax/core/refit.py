@@ -15,7 +15,11 @@ copied per action: the gradient is ``sum_i g_ia q_ik`` and the Hessian
 ``H[ak, bl] = sum_i q_ik h_iab q_il`` (for ``A = 1`` both forms are the same sums). Every step is made
 safe: unused rules are pinned at weight 0, the Hessian's eigenvalues are clipped from below
 (``min_curvature``), and a backtracking line search only accepts steps that lower the loss, so
-the loss never increases and no step creates NaN or inf.
+the loss never increases and no step creates NaN or inf. The refit stops once the Newton
+decrement (the step's predicted decrease) is below ``DECREMENT_ULPS`` ulps of the loss: no trial
+step could show a lower loss in that precision, and without the stop a converged refit tried all
+13 step sizes, which under ``vmap`` every other seed waited for (one CartPole refit at 32 seeds
+took 48 ms with them, 23 ms without).
 """
 
 from __future__ import annotations
