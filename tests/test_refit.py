@@ -114,6 +114,22 @@ def test_newton_reaches_scipy_optimum(kind, reg, seed):
     np.testing.assert_allclose(got_w, want_w, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("kind,reg", [("squared", 0.01), ("logistic", 0.1), ("pg", 0.001)])
+def test_float32_refit_stops_only_at_the_optimum(kind, reg):
+    """The Newton-decrement stop (below 8 float32 ulps of the loss) ends a float32 refit only where
+    the float64 optimum's loss is reached to float32 precision, from a start far from it."""
+    outputs, targets, weight = make_problem(kind, 0)
+    a = outputs.shape[1]
+    mask = jnp.asarray(np.random.default_rng(10).uniform(size=(a, K)) < 0.8).at[0, 0].set(True)
+    _, want_loss = scipy_optimum(kind, mask, outputs, targets, weight, reg)
+    f32 = lambda tree: jax.tree.map(lambda leaf: leaf.astype(jnp.float32) if leaf.dtype == jnp.float64 else leaf, tree)  # noqa: E731
+    start = jnp.asarray(np.random.default_rng(20).standard_normal((a, K)), jnp.float32)
+    got_w = jitted_refit(kind, 25)(start, mask, f32(outputs), f32(targets), f32(weight), reg)
+    assert got_w.dtype == jnp.float32
+    got_loss = float(jitted_loss(kind)(jnp.asarray(got_w, jnp.float64), mask, outputs, targets, weight, reg))
+    assert abs(got_loss - want_loss) <= 1e-5 * abs(want_loss)
+
+
 def test_squared_loss_is_solved_in_one_step():
     outputs, targets, weight = make_problem("squared", 3)
     mask = jnp.ones((1, K), bool)
