@@ -86,7 +86,8 @@ def main(argv=None) -> int:
             print(f"[{key}] done already, skipped", flush=True)
             continue
         config = make_config("nsac", ENV, total, **overrides)
-        record = run_cell("nsac", config, seeds, episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True))
+        record = run_cell("nsac", config, seeds, episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
+                          checkpoints=store.checkpoint_dir(key, settings))
         store.put(key, settings, record)
         print(f"[{key}] {fmt(record['return_mean'], record['return_std'])} in {record['wall_seconds']:.0f} s", flush=True)
     cells = store.data["cells"]

@@ -8,6 +8,8 @@ import fcntl
 import functools
 import hashlib
 import json
+import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -17,8 +19,17 @@ import numpy as np
 
 import envs
 from envs import blackjack, hvac
+from nsac_jax.running import checkpoint
 from nsac_jax.running.learners import ALGOS
-from nsac_jax.running.runner import evaluate_states, policy_complexity, run_training, seed_policies, write_curves
+from nsac_jax.running.runner import (
+    Checkpointing,
+    TrainingStopped,
+    evaluate_states,
+    policy_complexity,
+    run_training,
+    seed_policies,
+    write_curves,
+)
 from nsac_jax.util.files import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
@@ -87,14 +98,43 @@ def blackjack_exact_values(trainer, states) -> np.ndarray:
     return np.array([blackjack.policy_value(params, np.asarray(h).reshape(blackjack.POLICY_SHAPE)) for h in hits])
 
 
+CELL_CHECKPOINTS = 5  # checkpoints per cell: a crash loses at most a fifth of its training
+
+
+def train_resumably(algo: str, config, seeds: int, base_seed: int, log, checkpoints: Path | None):
+    """``run_training``, checkpointed ``CELL_CHECKPOINTS`` times per run (and on SIGINT/SIGTERM)
+    into ``checkpoints`` (a folder for this one cell, :meth:`Store.checkpoint_dir`; not after every
+    chunk, since a replay learner's state holds its buffer) and resumed from there when an earlier
+    run of the cell was interrupted; the folder is removed once training is done. A signal or worker
+    fault exits with one line (status 130/143, or the fault's) that says to rerun the command.
+    -> (RunOutcome, the update resumed from or None)."""
+    if checkpoints is None:
+        return run_training(config, seeds, base_seed, log, algo), None
+    every = max(1, config.num_updates // CELL_CHECKPOINTS)
+    found = checkpoint.latest_valid(checkpoints, log)
+    resumed = int(found[0]["update"]) if found else None
+    try:
+        outcome = run_training(config, seeds, base_seed, log, algo, checkpointing=Checkpointing(checkpoints, every, {}),
+                               resume=checkpoints if found else None)
+    except TrainingStopped as stopped:
+        print(f"{Path(sys.argv[0]).name}: {str(stopped).partition('; resume with')[0]}; rerun the same command to "
+              f"resume this cell from {checkpoints}", file=sys.stderr, flush=True)
+        raise SystemExit(stopped.exit_code) from None
+    shutil.rmtree(checkpoints, ignore_errors=True)
+    return outcome, resumed
+
+
 def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack: bool = False,
-             base_seed: int = 0, out: Path | None = None) -> dict:
+             base_seed: int = 0, out: Path | None = None, checkpoints: Path | None = None) -> dict:
     """Train ``seeds`` seeds (vmapped) from ``base_seed`` (as ``nsac train --seed``), evaluate
     greedily (evaluation keys from the same base seed); when ``out`` is given, write the per-update
     diagnostics (``curves.csv``, ``curves.png``) and every seed's policy file (``policy_seed{i}.json``,
-    as ``nsac train`` writes them, for ``nsac rules``/``eval``/``prune``) there; -> the cell's record."""
+    as ``nsac train`` writes them, for ``nsac rules``/``eval``/``prune``) there; with ``checkpoints``
+    (:meth:`Store.checkpoint_dir`) an interrupted cell resumes from its last checkpoint and computes exactly
+    what an uninterrupted run does (:func:`train_resumably`). -> the cell's record (with
+    ``resumed_from_update`` when resumed: its train and wall times then cover only this run)."""
     start = time.perf_counter()
-    outcome = run_training(config, seeds, base_seed, log, algo)
+    outcome, resumed = train_resumably(algo, config, seeds, base_seed, log, checkpoints)
     trainer, state = outcome.trainer, outcome.state
     if exact_blackjack:
         per_seed = blackjack_exact_values(trainer, state)
@@ -121,6 +161,8 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
         for i, policy in enumerate(policies):
             if policy is not None:
                 write_json_atomic(out / f"policy_seed{i}.json", policy)
+    if resumed is not None:
+        record["resumed_from_update"] = resumed
     record["wall_seconds"] = time.perf_counter() - start
     return record
 
@@ -186,6 +228,14 @@ class Store:
             return None
         record = {k: v for k, v in same[1].items() if k != "settings"}
         return {**record, "reused_from": f"{self.path.name}|{same[0]}"}
+
+    def checkpoint_dir(self, key: str, settings: dict) -> Path:
+        """The folder of cell ``key``'s mid-run checkpoints (``run_cell(checkpoints=...)``), beside this
+        store's file: named by the store, the key, the settings and the current code, so a resume
+        only ever continues the very same run."""
+        identity = json.dumps({"store": self.path.name, "key": key, "settings": settings, "code": self.code},
+                              sort_keys=True)
+        return self.path.parent / "checkpoints" / f"{self.path.stem}-{hashlib.sha256(identity.encode()).hexdigest()[:16]}"
 
     def put(self, key: str, settings: dict, record: dict) -> None:
         """Store ``record`` under ``key`` with its settings and ``code``: the current code's fingerprint,

@@ -327,7 +327,8 @@ def main(argv=None) -> int:
                 continue
             record = run_cell("nsac", config, SEEDS, episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
                               exact_blackjack=env_id == "Blackjack-v1", base_seed=base,
-                              out=RESULTS / "robustness" / label / env_id / f"seed{base}")
+                              out=RESULTS / "robustness" / label / env_id / f"seed{base}",
+                              checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
             s = summary(record["return_per_seed"], env_id)
             print(f"[{key}] mean {s['mean']:.3f} worst {s['worst']:.3f} p10 {s['p10']:.3f} below {s['below_bound']} "

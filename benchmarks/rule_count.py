@@ -103,7 +103,8 @@ def main() -> None:
                 settings = {"config": config.to_dict(), "seeds": args.seeds, "episodes": args.episodes}
                 if store.get(key, settings) is None:
                     record = run_cell("nsac", config, args.seeds, args.episodes, lambda m: None,
-                                      exact_blackjack=args.env == "Blackjack-v1")
+                                      exact_blackjack=args.env == "Blackjack-v1",
+                                      checkpoints=store.checkpoint_dir(key, settings))
                     store.put(key, settings, record)
                 c = store.get(key, settings)
                 print(f"{key}: return {c['return_mean']:.4g} ± {c['return_std']:.3g} (per seed "

@@ -265,7 +265,7 @@ def main(argv=None) -> int:
                 print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
                 record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
-                                  exact_blackjack=env_id == "Blackjack-v1")
+                                  exact_blackjack=env_id == "Blackjack-v1", checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
     store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])

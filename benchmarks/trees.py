@@ -84,7 +84,8 @@ def main(argv=None) -> int:
             if record:
                 print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
-                record = run_cell(algo, config, args.seeds, args.episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True))
+                record = run_cell(algo, config, args.seeds, args.episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
+                                  checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'])}, {np.mean(record['nodes_per_seed']):.1f} nodes",
                   flush=True)

@@ -183,3 +183,50 @@ def test_real_policy_folders_are_resumable_by_file_content(tmp_path, monkeypatch
     assert calls[3:] == ["policy_seed1.json", "policy_seed2.json"]
     entry = json.loads(out.read_text())["real"]["policy_folders"][str(folder)]
     assert entry["return_worst"] == -7200.0 and entry["every_policy_beats_best_constant"] is True
+
+
+def _tiny_cell(store, checkpoints):
+    from benchmarks.bench_common import make_config, run_cell
+
+    config = make_config("nsac", "CartPole-v1", 2048, num_rules=3, max_conditions=2, num_envs=4, rollout_steps=32)
+    return run_cell("nsac", config, 2, 2, lambda m: None, checkpoints=checkpoints)
+
+
+def test_an_interrupted_cell_resumes_to_the_uninterrupted_record(tmp_path, monkeypatch):
+    """run_cell(checkpoints=...) checkpoints during training, resumes an interrupted cell from its newest
+    valid checkpoint to the very record an uninterrupted run gives, and removes its checkpoints."""
+    from benchmarks import bench_common
+
+    store = Store(tmp_path / "t.json")
+    folder = store.checkpoint_dir("CartPole-v1|nsac", {"seeds": 2})
+    assert folder.parent == tmp_path / "checkpoints"
+    assert folder != store.checkpoint_dir("CartPole-v1|nsac", {"seeds": 3})
+    full = _tiny_cell(store, folder)
+    assert not folder.exists()  # done: its checkpoints are gone
+    assert "resumed_from_update" not in full
+    monkeypatch.setattr(bench_common.shutil, "rmtree", lambda *a, **k: None)  # keep them, as a killed run does
+    _tiny_cell(store, folder)
+    saved = sorted((folder / "checkpoints").glob("ckpt_*.json"))
+    assert len(saved) == 2  # the newest two
+    saved[-1].with_suffix(".msgpack").unlink()  # the run "died" before its last chunk
+    saved[-1].unlink()
+    resumed = _tiny_cell(store, folder)
+    assert resumed["resumed_from_update"] == json.loads(saved[0].read_text())["update"] > 0
+    for field in ("return_per_seed", "parameters_per_seed", "env_steps_per_seed"):
+        assert resumed[field] == full[field]
+
+
+def test_a_stopped_cell_exits_with_one_line(tmp_path, monkeypatch, capsys):
+    from benchmarks import bench_common
+    from nsac_jax.running.runner import TrainingStopped
+
+    def stopped(*args, **kwargs):
+        raise TrainingStopped("SIGINT: stopped at update 3/16, checkpoint saved; resume with: nsac train --resume X", 130)
+
+    monkeypatch.setattr(bench_common, "run_training", stopped)
+    with pytest.raises(SystemExit) as exit_info:
+        _tiny_cell(Store(tmp_path / "t.json"), tmp_path / "ck")
+    assert exit_info.value.code == 130
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "stopped at update 3/16" in err and "rerun the same command" in err
+    assert "nsac train --resume" not in err
