@@ -105,7 +105,8 @@ def train_resumably(algo: str, config, seeds: int, base_seed: int, log, checkpoi
     """``run_training``, checkpointed ``CELL_CHECKPOINTS`` times per run (and on SIGINT/SIGTERM)
     into ``checkpoints`` (a folder for this one cell, :meth:`Store.checkpoint_dir`; not after every
     chunk, since a replay learner's state holds its buffer) and resumed from there when an earlier
-    run of the cell was interrupted; the folder is removed once training is done. A signal or worker
+    run of the cell was interrupted (``run_cell`` removes the folder once the cell's record is made,
+    so a stop during its evaluation keeps them too). A signal or worker
     fault exits with one line (status 130/143, or the fault's) that says to rerun the command.
     -> (RunOutcome, the update resumed from or None)."""
     if checkpoints is None:
@@ -120,7 +121,6 @@ def train_resumably(algo: str, config, seeds: int, base_seed: int, log, checkpoi
         print(f"{Path(sys.argv[0]).name}: {str(stopped).partition('; resume with')[0]}; rerun the same command to "
               f"resume this cell from {checkpoints}", file=sys.stderr, flush=True)
         raise SystemExit(stopped.exit_code) from None
-    shutil.rmtree(checkpoints, ignore_errors=True)
     return outcome, resumed
 
 
@@ -163,6 +163,8 @@ def run_cell(algo: str, config, seeds: int, episodes: int, log, exact_blackjack:
                 write_json_atomic(out / f"policy_seed{i}.json", policy)
     if resumed is not None:
         record["resumed_from_update"] = resumed
+    if checkpoints is not None:
+        shutil.rmtree(checkpoints, ignore_errors=True)
     record["wall_seconds"] = time.perf_counter() - start
     return record
 
