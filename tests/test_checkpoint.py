@@ -77,3 +77,25 @@ def test_sigint_checkpoints_and_resume_matches_uninterrupted(tmp_path):
     assert "--resume" in err and "Traceback" not in err
     manifest = sorted((out / "checkpoints").glob("ckpt_*.json"))[-1]
     assert json.loads(manifest.read_text())["update"] > 0
+
+
+@pytest.mark.slow  # ~95 s: the group .ci/run runs with -m slow
+@pytest.mark.parametrize("algo", ["rainbow", "sac"])
+def test_replay_learners_checkpoint_and_resume_bit_identically(algo, tmp_path):
+    """Rainbow's and SAC's states hold flashbax buffer states (not flax structs), which msgpack
+    refused before every dataclass node was registered with flax's serialization."""
+    args = ["--algo", algo, "--env", "CartPole-v1", "--seeds", "2", "--total-steps", "2048", "--num-envs", "4",
+            "--eval-episodes", "2", "--checkpoint-every", "4"]
+    full = tmp_path / "full"
+    assert main(["train", *args, "--out", str(full)]) == 0
+    copy = tmp_path / "copy"
+    shutil.copytree(full, copy)
+    checkpoints = sorted((copy / "checkpoints").glob("ckpt_*.json"))
+    assert len(checkpoints) == 2
+    checkpoints[-1].with_suffix(".msgpack").unlink()
+    checkpoints[-1].unlink()
+    for p in copy.glob("policy_seed*.json"):
+        p.unlink()
+    (copy / "curves.csv").unlink()
+    assert main(["train", "--resume", str(copy)]) == 0
+    assert (copy / "curves.csv").read_bytes() == (full / "curves.csv").read_bytes()

@@ -7,6 +7,7 @@ Layout: ``DIR/checkpoints/ckpt_{update:08d}.msgpack`` and ``.json``; the last ``
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -27,8 +28,39 @@ def _is_key(leaf) -> bool:
     return isinstance(leaf, jax.Array) and jnp.issubdtype(leaf.dtype, jax.dtypes.prng_key)
 
 
+def _fields_state_dict(node) -> dict:
+    return {f.name: serialization.to_state_dict(getattr(node, f.name)) for f in dataclasses.fields(node)}
+
+
+def _fields_from_state_dict(node, state: dict):
+    return dataclasses.replace(node, **{f.name: serialization.from_state_dict(getattr(node, f.name), state[f.name])
+                                        for f in dataclasses.fields(node)})
+
+
+def _register_dataclasses(tree) -> None:
+    """Let flax's state dicts take every dataclass node of ``tree`` by its fields: flax structs are
+    registered already, other libraries' pytree dataclasses (flashbax's buffer states, chex
+    dataclasses: Rainbow's and SAC's replay) are not, and msgpack refused them."""
+    if dataclasses.is_dataclass(tree) and not isinstance(tree, type):
+        try:
+            serialization.register_serialization_state(type(tree), _fields_state_dict, _fields_from_state_dict)
+        except ValueError:  # registered already (a flax struct, or an earlier checkpoint)
+            pass
+        children = [getattr(tree, f.name) for f in dataclasses.fields(tree)]
+    elif isinstance(tree, dict):
+        children = list(tree.values())
+    elif isinstance(tree, (list, tuple)):
+        children = list(tree)
+    else:
+        return
+    for child in children:
+        _register_dataclasses(child)
+
+
 def _plain(tree):
-    """Typed PRNG keys -> their uint32 data, everything else to numpy."""
+    """Typed PRNG keys -> their uint32 data, everything else to numpy (every dataclass node registered
+    with flax's serialization)."""
+    _register_dataclasses(tree)
     return jax.tree.map(lambda x: np.asarray(jax.random.key_data(x)) if _is_key(x) else np.asarray(x), tree)
 
 
