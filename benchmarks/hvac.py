@@ -23,7 +23,6 @@ Reports
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ import numpy as np
 
 import envs
 from envs import hvac, hvac_calibrate
-from nsac_jax.util.files import write_json_atomic
+from nsac_jax.util.files import file_sha256, write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ID = "Eplus-5zone-hot-discrete-v1"
@@ -159,7 +158,7 @@ def evaluate_policy_folders(path: Path, folders: list[Path]) -> None:
         name = str(folder.resolve().relative_to(ROOT)) if folder.resolve().is_relative_to(ROOT) else str(folder)
         entry = stored.setdefault(name, {"files": {}})
         for f in files:
-            digest = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+            digest = file_sha256(f)
             if entry["files"].get(f.name, {}).get("sha256") == digest:
                 continue
             start = time.perf_counter()

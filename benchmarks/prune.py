@@ -38,7 +38,6 @@ compact-policy issue's bound), recorded per seed; a stored seed of another bound
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import re
 from pathlib import Path
@@ -50,7 +49,7 @@ from envs import blackjack
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.running.prune import prune_policy
 from nsac_jax.running.runner import policy_return
-from nsac_jax.util.files import write_json_atomic, write_text_atomic
+from nsac_jax.util.files import file_sha256, write_json_atomic, write_text_atomic
 
 RESULTS = Path(__file__).parent / "results"
 BLACKJACK_OPTIMUM = blackjack.optimal_policy_value(envs.make("Blackjack-v1")[1])[0]
@@ -74,12 +73,6 @@ def batch_stores(folder: Path, env: str) -> list[tuple[str, Path]]:
 
 def _relative(path: Path) -> str:
     return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
-
-
-def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes: which policy a stored row pruned (its path alone may hold a
-    newer policy after a benchmark saved new ones there)."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float,
