@@ -33,7 +33,14 @@ from nsac_jax.running.runner import (
 from nsac_jax.util.files import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
+REPOSITORY = Path(__file__).resolve().parents[1]
 CODE_ROOTS = (Path(__file__).parents[1] / "nsac_jax", Path(__file__).parents[1] / "envs")
+
+
+def repo_relative(path: Path) -> str:
+    """``path`` as stored in a result file: relative to the repository when inside it, else as given."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(REPOSITORY)) if resolved.is_relative_to(REPOSITORY) else str(path)
 
 
 def code_fingerprint(roots=CODE_ROOTS) -> str:

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from benchmarks.bench_common import repo_relative
 from envs import hvac, hvac_calibrate
 from nsac_jax.util.files import file_sha256, write_json_atomic
 
@@ -155,7 +156,7 @@ def evaluate_policy_folders(path: Path, folders: list[Path]) -> None:
         files = sorted(folder.glob("policy_seed*.json"), key=lambda f: int(f.stem.removeprefix("policy_seed")))
         if not files:
             raise SystemExit(f"--real-policies: no policy_seed*.json in {folder}")
-        name = str(folder.resolve().relative_to(ROOT)) if folder.resolve().is_relative_to(ROOT) else str(folder)
+        name = repo_relative(folder)
         entry = stored.setdefault(name, {"files": {}})
         for f in files:
             digest = file_sha256(f)

@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 import envs
+from benchmarks.bench_common import repo_relative
 from envs import blackjack
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.running.prune import prune_policy
@@ -71,10 +72,6 @@ def batch_stores(folder: Path, env: str) -> list[tuple[str, Path]]:
     return untagged + [(path.stem.partition("@")[2], path) for path in sorted(folder.glob(f"{env}@*.json"))]
 
 
-def _relative(path: Path) -> str:
-    return str(path.resolve().relative_to(RESULTS.parent.parent.resolve()))
-
-
 def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float,
                candidates: int = 3) -> dict:
     """Prune one policy file down to the return ``target``."""
@@ -83,7 +80,7 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
     result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block,
                           candidates=candidates)
     result.policy.save(out)
-    return {"policy": _relative(path), "policy_sha256": file_sha256(path),
+    return {"policy": repo_relative(path), "policy_sha256": file_sha256(path),
             "parameters_before": policy.complexity()["parameters"],
             "parameters_after": result.policy.complexity()["parameters"], "return_before": before,
             "return_after": result.return_mean, "bound": result.bound,
@@ -145,7 +142,7 @@ def main() -> None:
     wanted = {re.search(r"seed(\d+)", path.name).group(1): path for path in paths}
     # a stored seed is reused only if it pruned this very policy file (same path and content) the same
     # way; rows of another --policies folder are dropped, so the table never mixes two batches
-    rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == _relative(wanted[seed])
+    rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == repo_relative(wanted[seed])
             and r.get("policy_sha256") == file_sha256(wanted[seed])
             and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target
             and r.get("candidates", 3) == args.candidates}

@@ -1,0 +1,166 @@
+"""Why a rule policy's greedy return on masked Postman-v0 is far below its sampled return: cycles.
+
+Postman is deterministic and its observation is a function of (postman cell, letter statuses) on
+an episode's layout, so a greedy (deterministic) policy that meets the same (cell, statuses) twice
+in an episode repeats the same loop until the time limit. This script runs each policy file's
+greedy and sampled (softmax) policy on the same episodes (reset keys ``PRNGKey(i)``, i < episodes),
+with the env's action mask (Postman-v0 or Postman-Fixed-v0, the file's env), and counts per policy:
+
+- the greedy and sampled mean returns;
+- the episodes whose greedy run revisits a (cell, statuses) state before it ends (a cycle), and
+  their mean return;
+- the greedy steps whose top legal logit is tied (where the tie rule, lowest index, decides).
+
+    python benchmarks/postman_greedy.py [--policies FILE...] [--episodes 100]
+
+Writes ``results/postman_greedy.json`` and ``results/postman_greedy.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from benchmarks.bench_common import RESULTS, repo_relative
+from envs import postman
+from nsac_jax.policies.policy import PolicyFormatError, RulePolicy
+from nsac_jax.util.files import write_json_atomic, write_text_atomic
+
+POSTMAN_IDS = ("Postman-v0", "Postman-Fixed-v0")
+DEFAULT_POLICIES = sorted((RESULTS / "policies" / "Postman-v0_masked").glob("policy_seed*.json"))
+
+
+@jax.jit
+def _step(state: postman.EnvState, action: jax.Array, params: postman.EnvParams):
+    """One masked-env step of a batch: states [E], actions [E] -> (states, rewards [E], done [E],
+    observations [E, d], masks [E, 6])."""
+    state, reward = jax.vmap(postman.apply_action, in_axes=(0, 0, None))(state, action, params)
+    state = state.replace(time=state.time + 1)
+    done = jnp.all(state.status == postman.DELIVERED, axis=-1)
+    return state, reward, done, *_observe(state, params)
+
+
+def _observe(state: postman.EnvState, params: postman.EnvParams):
+    env = postman.Postman()
+    return jax.vmap(env.get_obs)(state), jax.vmap(postman.action_mask, in_axes=(0, None))(state, params)
+
+
+def start_states(params: postman.EnvParams, episodes: int) -> postman.EnvState:
+    """The first states of episodes ``0..episodes-1`` (reset keys ``PRNGKey(i)``), batched [E]."""
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(episodes))
+    return jax.vmap(postman.Postman().reset_env, in_axes=(0, None))(keys, params)[1]
+
+
+def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
+        rng: np.random.Generator) -> dict:
+    """One episode of ``policy`` (greedy or sampled from ``rng``) from each start state [E], with the
+    action mask -> returns [E], cycled [E] bool, and the greedy steps with a tied top logit and all
+    greedy steps (0 when sampled)."""
+    episodes = state.status.shape[0]
+    obs, mask = _observe(state, params)
+    returns = np.zeros(episodes)
+    active = np.ones(episodes, bool)
+    cycled = np.zeros(episodes, bool)
+    seen = [set() for _ in range(episodes)]
+    tied = steps = 0
+    cells = params.grid_size * params.grid_size
+    for _ in range(params.max_steps):
+        key = (np.asarray(state.pos) @ np.array([params.grid_size, 1])
+               + cells * (np.asarray(state.status) @ 3 ** np.arange(params.num_letters)))
+        for i in np.flatnonzero(active):
+            cycled[i] |= key[i] in seen[i]
+            seen[i].add(key[i])
+        legal = np.asarray(mask)
+        if greedy:
+            logits = policy.masked_logits(np.asarray(obs), legal)
+            tied += int(np.sum(((logits >= logits.max(axis=1, keepdims=True)).sum(axis=1) > 1) & active))
+            steps += int(active.sum())
+            action = policy.act(np.asarray(obs), legal)
+        else:
+            action = policy.sample(np.asarray(obs), rng, legal)
+        state, reward, done, obs, mask = _step(state, jnp.asarray(action, jnp.int32), params)
+        returns += np.where(active, np.asarray(reward), 0.0)
+        active &= ~np.asarray(done)
+        if not active.any():
+            break
+    return {"returns": returns, "cycled": cycled, "tied": tied, "steps": steps}
+
+
+def measure(path: Path, episodes: int) -> dict:
+    """The figures of one policy file on ``episodes`` layouts (module docstring)."""
+    policy = RulePolicy.load(path)
+    _, params = envs.make(policy.env)
+    state = start_states(params, episodes)
+    greedy = run(policy, params, state, True, np.random.default_rng(0))
+    sampled = run(policy, params, state, False, np.random.default_rng(0))
+    cycles = greedy["cycled"]
+    return {
+        "policy": repo_relative(path), "env": policy.env, "episodes": episodes,
+        "optimal_return": float(jnp.mean(postman.optimal_values(params, state))),
+        "greedy_return": float(greedy["returns"].mean()), "sampled_return": float(sampled["returns"].mean()),
+        "greedy_cycle_episodes": int(cycles.sum()),
+        "greedy_cycle_return": float(greedy["returns"][cycles].mean()) if cycles.any() else None,
+        "greedy_no_cycle_return": float(greedy["returns"][~cycles].mean()) if (~cycles).any() else None,
+        "greedy_tied_steps": greedy["tied"], "greedy_steps": greedy["steps"],
+    }
+
+
+def _fmt(value: float | None) -> str:
+    return "—" if value is None else f"{value:.2f}"
+
+
+def report(rows: list[dict]) -> str:
+    lines = ["# Postman: greedy cycles of NSAC policies", "",
+             "Generated by `benchmarks/postman_greedy.py`: the greedy and sampled policy of each file on the same "
+             f"{rows[0]['episodes']} episodes (reset keys 0..{rows[0]['episodes'] - 1}), with the action mask; "
+             "optimal: the exact optimal return of those episodes (`envs.postman.optimal_values`). A cycle: the "
+             "greedy run meets the same (cell, letter statuses) twice, so it repeats that loop until the time limit.",
+             "", "| policy | env | optimal | greedy | sampled | greedy episodes with a cycle | their greedy return | "
+             "greedy return without a cycle | greedy steps with a tied top logit |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        f = _fmt
+        lines.append(f"| `{r['policy']}` | {r['env']} | {f(r['optimal_return'])} | {f(r['greedy_return'])} | "
+                     f"{f(r['sampled_return'])} | "
+                     f"{r['greedy_cycle_episodes']} / {r['episodes']} | {f(r['greedy_cycle_return'])} | "
+                     f"{f(r['greedy_no_cycle_return'])} | {r['greedy_tied_steps']} / {r['greedy_steps']} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--policies", nargs="+", type=Path, default=DEFAULT_POLICIES,
+                        help="NSAC policy files of masked Postman-v0 (default: results/policies/Postman-v0_masked)")
+    parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "postman_greedy.json")
+    args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes: expected an integer >= 1, got {args.episodes}")
+    if not args.policies:
+        parser.error("--policies: no policy files given (and none in results/policies/Postman-v0_masked)")
+    for path in args.policies:
+        if not path.is_file():
+            parser.error(f"--policies: no such file {path}")
+        try:
+            env = RulePolicy.load(path).env
+        except PolicyFormatError as err:
+            parser.error(f"--policies: {err}")
+        if env not in POSTMAN_IDS:
+            parser.error(f"--policies: {path} is a policy of {env}; expected one of {', '.join(POSTMAN_IDS)}")
+    rows = []
+    for path in args.policies:
+        rows.append(measure(path, args.episodes))
+        print(json.dumps(rows[-1]), flush=True)
+    write_json_atomic(args.out, {"rows": rows})
+    write_text_atomic(args.out.with_suffix(".md"), report(rows))
+    print(report(rows))
+
+
+if __name__ == "__main__":
+    main()
