@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import ast
 import fcntl
 import functools
@@ -35,6 +36,14 @@ from nsac_jax.util.files import write_json_atomic
 RESULTS = Path(__file__).parent / "results"
 REPOSITORY = Path(__file__).resolve().parents[1]
 CODE_ROOTS = (Path(__file__).parents[1] / "nsac_jax", Path(__file__).parents[1] / "envs")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """A benchmark script's parser: bad input exits with status 2 and one line on stderr, no usage dump."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message}", file=sys.stderr, flush=True)
+        raise SystemExit(2)
 
 
 def repo_relative(path: Path) -> str:

@@ -22,7 +22,6 @@ Reports
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from benchmarks.bench_common import repo_relative
+from benchmarks.bench_common import OneLineParser, repo_relative
 from envs import hvac, hvac_calibrate
 from nsac_jax.util.files import file_sha256, write_json_atomic
 
@@ -197,7 +196,7 @@ def update_speeds(path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--real", action="store_true",
                         help="also run real Sinergym through the bridge (a year, ~1 min)")
     parser.add_argument("--train-years", type=float, default=20.0,

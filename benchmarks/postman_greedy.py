@@ -18,7 +18,6 @@ Writes ``results/postman_greedy.json`` and ``results/postman_greedy.md``.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from benchmarks.bench_common import RESULTS, repo_relative
+from benchmarks.bench_common import RESULTS, OneLineParser, repo_relative
 from envs import postman
 from nsac_jax.policies.policy import PolicyFormatError, RulePolicy
 from nsac_jax.util.files import write_json_atomic, write_text_atomic
@@ -134,7 +133,7 @@ def report(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = OneLineParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--policies", nargs="+", type=Path, default=DEFAULT_POLICIES,
                         help="NSAC policy files of masked Postman-v0 (default: results/policies/Postman-v0_masked)")
     parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")

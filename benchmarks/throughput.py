@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.bench_common import OneLineParser
 from nsac_jax.baselines.ppo import PPOConfig
 from nsac_jax.core.rules import RuleEnsemble, logits
 from nsac_jax.learning.config import NSACConfig
@@ -80,7 +81,7 @@ def inference_timing(num_states: int = 100_000, repeats: int = 20) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--total-steps", type=int, default=131_072, help="env steps per seed for each timed run")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32], help="seed counts to time (1 and 8 always)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds over every run, the fastest kept (default 3)")
