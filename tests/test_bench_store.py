@@ -230,3 +230,34 @@ def test_a_stopped_cell_exits_with_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "stopped at update 3/16" in err and "rerun the same command" in err
     assert "nsac train --resume" not in err
+
+
+@pytest.mark.slow
+def test_the_real_energyplus_row_trains_each_seed_once_with_its_twins_settings(tmp_path, capsys):
+    """benchmarks/hvac_real.py, run on a surrogate in place of EnergyPlus: one stored cell per seed with the
+    twin's settings (workers as num_envs, NSAC unstaggered), the report, and a rerun that trains nothing."""
+    from benchmarks import hvac_real
+
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text("num_rules = 2\nmax_conditions = 2\nrollout_steps = 32\n")
+    argv = ["--env", "HVAC-1Zone-v0", "--twin", "HVAC-1Zone-v0", "--algos", "nsac", "--seeds", "2", "--years", "0.01",
+            "--workers", "2", "--config-nsac", str(tiny), "--out", str(tmp_path / "real.json")]
+    assert hvac_real.main(argv) == 0
+    cells = json.loads((tmp_path / "real.json").read_text())["cells"]
+    assert sorted(cells) == ["nsac|seed0", "nsac|seed1"]
+    config = cells["nsac|seed0"]["config"]
+    assert (config["env"], config["num_envs"], config["stagger_envs"], config["normalize_critic_obs"]) == \
+        ("HVAC-1Zone-v0", 2, False, True)  # the twin's preset normalises the critic's inputs
+    assert config["total_steps"] == round(0.01 * 365 * 96) and config["num_rules"] == 2
+    assert cells["nsac|seed0"]["return_per_seed"] != cells["nsac|seed1"]["return_per_seed"]
+    assert (tmp_path / "real" / "nsac" / "seed1" / "policy_seed0.json").exists()
+    report = (tmp_path / "real.md").read_text()
+    assert "| nsac | `HVAC-1Zone-v0` | HVAC-1Zone-v0 | 2 | 0.01 | 2 |" in report
+    capsys.readouterr()
+    assert hvac_real.main(argv) == 0
+    assert capsys.readouterr().out.count("done already, skipped") == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text("num_rules = [")
+    with pytest.raises(SystemExit) as exit_info:
+        hvac_real.main([*argv[:-4], "--config-nsac", str(bad)])
+    assert "--config-nsac: cannot read" in str(exit_info.value)
