@@ -3,7 +3,8 @@
 Each learner trains in ``sinergym:Eplus-5zone-hot-discrete-v1`` (``--env``) with ``--workers``
 EnergyPlus workers per seed (its ``num_envs``) for ``--years`` simulated years per seed, then is
 evaluated on one greedy year. Its settings are those of its Table 1 cell on the surrogate twin
-``HVAC-5Zone-v0`` (``--twin``: the twin's preset, e.g. normalised observations), except the env,
+``HVAC-1Zone-v0`` (``--twin``; the surrogate calibrated on that building, with the same 17
+observations and 10 setpoint actions; the twin's preset, e.g. normalised observations), except the env,
 the number of envs and, for NSAC, ``stagger_envs`` (a real building's episodes all start on
 1 January). ``--config-<algo> FILE`` adds TOML overrides for one learner (e.g. NSAC's
 ``init_policy`` of a fine-tune from a surrogate-trained or imitated policy).
@@ -46,7 +47,7 @@ from nsac_jax.running.learners import ALGOS
 from nsac_jax.util.files import write_text_atomic
 
 REAL_ENV = "sinergym:Eplus-5zone-hot-discrete-v1"
-TWIN = "HVAC-5Zone-v0"
+TWIN = "HVAC-1Zone-v0"
 LEARNERS = ("nsac", "ppo", "dqn")
 YEAR_STEPS = 365 * hvac.STEPS_PER_DAY
 
