@@ -15,7 +15,7 @@ trained again, and an interrupted one resumes from its last checkpoint (5 per ce
 SIGINT/SIGTERM or a worker fault past the restart limit), so the hours this row takes survive a
 stop. The rule-based controller and the best constant action come from ``results/hvac.json``
 (``benchmarks/hvac.py --real``: one real year each). Policies and curves go to
-``results/hvac_real/<algo>/seed<i>/``. ``hvac_real.md`` gives each learner's greedy mean ± std
+``results/hvac_real/<algo>/seed<i>/``. ``hvac_real.md``, rewritten after every cell, gives each learner's greedy mean ± std
 over seeds, every seed's year, the simulated years, the workers and the wall time.
 
     nsac sinergym setup   # once: EnergyPlus and Sinergym in their own venv
@@ -104,6 +104,14 @@ def markdown(store: Store, reference: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_report(store: Store, out: Path) -> str:
+    """Rewrite ``out``'s ``.md`` report from the store (after every cell, so a long run shows its
+    progress) -> its text."""
+    text = markdown(store, controllers(RESULTS / "hvac.json"))
+    write_text_atomic(out.with_suffix(".md"), text)
+    return text
+
+
 def _overrides(path: Path | None, flag: str) -> dict:
     if path is None:
         return {}
@@ -151,11 +159,10 @@ def main(argv=None) -> int:
                               out=args.out.parent / args.out.stem / algo / f"seed{seed}",
                               checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
+            write_report(store, args.out)
             print(f"[{key}] greedy year {record['return_per_seed'][0]:,.1f} ({record['wall_seconds'] / 60:.1f} min)",
                   flush=True)
-    text = markdown(store, controllers(RESULTS / "hvac.json"))
-    write_text_atomic(args.out.with_suffix(".md"), text)
-    print(text)
+    print(write_report(store, args.out))
     return 0
 
 
