@@ -32,6 +32,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
+
 from benchmarks.bench_common import (
     RESULTS,
     OneLineParser,
@@ -88,12 +90,10 @@ def markdown(store: Store, reference: dict) -> str:
     best_constant = reference.get("best_constant")
     for (algo, env_id, twin, steps, workers), cells in sorted(groups.items()):
         returns = [c["return_per_seed"][0] for c in cells]
-        mean = sum(returns) / len(returns)
-        std = math.sqrt(sum((r - mean) ** 2 for r in returns) / len(returns))
         above = "—" if best_constant is None else f"{sum(r > best_constant for r in returns)} / {len(returns)}"
         wall = sum(c["wall_seconds"] for c in cells) / len(cells) / 60
         lines.append(f"| {algo} | `{env_id}` | {twin} | {len(cells)} | {steps / YEAR_STEPS:.2f} | {workers} | "
-                     f"{fmt(mean, std, 1)} | {min(returns):,.1f} | {above} | {wall:.1f} min |")
+                     f"{fmt(float(np.mean(returns)), float(np.std(returns)), 1)} | {min(returns):,.1f} | {above} | {wall:.1f} min |")
     if reference:
         lines += ["", f"Controllers in real EnergyPlus (one year each, `benchmarks/results/hvac.json`): rule-based "
                       f"{reference['rule_based']:,.1f}, best constant action {reference['best_constant']:,.1f}."]

@@ -37,17 +37,17 @@ DEFAULT_POLICIES = sorted((RESULTS / "policies" / "Postman-v0_masked").glob("pol
 
 @jax.jit
 def _step(state: postman.EnvState, action: jax.Array, params: postman.EnvParams):
-    """One masked-env step of a batch: states [E], actions [E] -> (states, rewards [E], done [E],
-    observations [E, d], masks [E, 6])."""
-    state, reward = jax.vmap(postman.apply_action, in_axes=(0, 0, None))(state, action, params)
-    state = state.replace(time=state.time + 1)
-    done = jnp.all(state.status == postman.DELIVERED, axis=-1)
-    return state, reward, done, *_observe(state, params)
+    """The env's own step (no auto-reset) on a batch: states [E], actions [E] -> (states, rewards [E],
+    done [E], observations [E, d], masks [E, 6])."""
+    obs, state, reward, done, info = jax.vmap(postman.Postman().step_env, in_axes=(None, 0, 0, None))(
+        jax.random.PRNGKey(0), state, action, params)  # deterministic: the key is unused
+    return state, reward, done, obs, info["final_action_mask"]
 
 
 def _observe(state: postman.EnvState, params: postman.EnvParams):
+    """Observations [E, d] and action masks [E, 6] of a batch of states."""
     env = postman.Postman()
-    return jax.vmap(env.get_obs)(state), jax.vmap(postman.action_mask, in_axes=(0, None))(state, params)
+    return jax.vmap(env.get_obs)(state), jax.vmap(env.action_mask, in_axes=(0, None))(state, params)
 
 
 def start_states(params: postman.EnvParams, episodes: int) -> postman.EnvState:
