@@ -35,9 +35,11 @@ their reduce-on-plateau of the actor's learning rates (driven by 5 greedy evalua
 every 50k steps) and stochastic weight averaging (``optax_swag``), see README.
 
 **D-SDT** (Silva et al., AISTATS 2020): the actor is a soft decision tree trained with plain PPO
-(one optimizer, static rollouts); the policy that is evaluated and saved is its discretisation
-:func:`~nsac_jax.core.trees.crisp_soft_tree` (one feature per split, arg-max leaves). Per-env
-values are those the SYMPOL authors tuned for their D-SDT baseline:
+(one optimizer, static rollouts), in the form the SYMPOL authors run as their D-SDT baseline:
+entmax feature weights per node and entmax splits at ``temperature``, leaves mixing logits
+(:mod:`nsac_jax.core.trees`); the policy that is evaluated and saved is its discretisation
+:func:`~nsac_jax.core.trees.crisp_soft_tree` (each split's heaviest feature, arg-max leaves).
+Per-env values are those the SYMPOL authors tuned for their D-SDT baseline:
 
 | env | depth | E | S | minibatch | epochs | ent | lr actor / critic | max grad norm | temperature | norm. adv. |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
@@ -150,8 +152,8 @@ class SympolConfig(TreeConfig):
 
 @dataclasses.dataclass(frozen=True)
 class DSDTConfig(TreeConfig):
-    """D-SDT: soft decision tree actor (sigmoid splits at ``temperature``) with one Adam at
-    ``actor_lr``; static rollouts (module docstring)."""
+    """D-SDT: soft decision tree actor (entmax feature weights and splits at ``temperature``)
+    with one Adam at ``actor_lr``; static rollouts (module docstring)."""
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
         "CartPole-v1": dict(depth=7, num_envs=15, rollout_steps=512, minibatch_size=128, num_epochs=4, ent_coef=0.0,
@@ -261,11 +263,11 @@ class DSDTTrainer(TreeTrainer):
         return trees.init_soft_tree(key, self.config.depth, self.obs_dim, self.num_actions)
 
     def log_probs(self, actor_params, obs, mask=None):
-        logp = trees.soft_tree_log_probs(actor_params, obs, self.config.temperature)
-        return logp if mask is None else jax.nn.log_softmax(masked_logits(logp, mask))
+        return jax.nn.log_softmax(masked_logits(trees.soft_tree_logits(actor_params, obs, self.config.temperature),
+                                                mask))
 
     def hard_tree(self, actor_params) -> trees.HardTree:
-        return trees.crisp_soft_tree(actor_params)
+        return trees.crisp_soft_tree(actor_params, self.config.temperature)
 
     def optimizer(self, shape: RolloutShape | None = None) -> optax.GradientTransformation:
         c = self.config

@@ -16,11 +16,14 @@ it selects; the node's decision is ``x_f <= t`` with the gradient of ``(softsign
 (straight-through). A leaf's weight is the product of the decisions on its path, so the
 forward pass is exactly the hard tree and the backward pass the surrogate's.
 
-**Soft decision tree** (Silva et al., AISTATS 2020): node ``i`` sends ``x`` right with probability
-``sigmoid(w_i . x + b_i)``; the policy is the mixture of the leaves' softmax distributions
-weighted by path probabilities. :func:`crisp_soft_tree` discretises it as D-SDT does: each node
-keeps only its largest-magnitude weight ``w_f``, threshold ``-b / w_f`` (subtrees swapped where
-``w_f < 0``, so that right still means "greater"), leaves keep their logits (greedy: arg-max).
+**Soft decision tree** (Silva et al., AISTATS 2020), in the form the SYMPOL authors run as their
+D-SDT baseline (their ``sdt.py``): node ``i`` weighs the features by ``beta_i = entmax15(w_i / T)``
+(sparse, non-negative, summing to 1) and sends ``x`` right with probability
+``entmoid15((beta_i . x - b_i) / T)`` at temperature ``T``; the logits are the leaves' logits
+mixed by path probabilities. :func:`crisp_soft_tree` discretises it as D-SDT does: each node keeps
+only its heaviest feature ``j``, threshold ``b_i / beta_ij``; leaves keep their logits (greedy:
+arg-max). Because every ``beta_i`` is a distribution, often one-hot, the discretisation drops
+far less than it would from unconstrained linear splits.
 """
 
 from __future__ import annotations
@@ -29,8 +32,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @struct.dataclass
@@ -171,46 +172,44 @@ def gradtree_logits(params: dict, obs: jax.Array) -> jax.Array:
 # Soft decision tree (D-SDT)
 
 
-def init_soft_tree(key: jax.Array, depth: int, obs_dim: int, num_actions: int, scale: float = 0.05) -> dict:
-    """Soft-tree parameters: ``weights [I, d]`` ~ N(0, 1/d), ``bias [I]`` 0, ``leaf_logits [L, A]``
-    ~ N(0, scale^2)."""
-    k1, k2 = jax.random.split(key)
+def init_soft_tree(key: jax.Array, depth: int, obs_dim: int, num_actions: int, scale: float = 0.1) -> dict:
+    """Soft-tree parameters, drawn as the SYMPOL authors' D-SDT draws them: ``weights [I, d]`` (each
+    node's feature logits) and ``leaf_logits [L, A]`` ~ N(0, scale^2), ``bias [I]`` ~ N(0, 1)."""
+    k1, k2, k3 = jax.random.split(key, 3)
     internal = 2**depth - 1
     return {
-        "weights": jax.random.normal(k1, (internal, obs_dim)) / np.sqrt(obs_dim),
-        "bias": jnp.zeros(internal),
-        "leaf_logits": scale * jax.random.normal(k2, (internal + 1, num_actions)),
+        "weights": scale * jax.random.normal(k1, (internal, obs_dim)),
+        "bias": jax.random.normal(k2, (internal,)),
+        "leaf_logits": scale * jax.random.normal(k3, (internal + 1, num_actions)),
     }
 
 
-def soft_tree_log_probs(params: dict, obs: jax.Array, temperature: float = 1.0) -> jax.Array:
-    """Log-probabilities of the soft tree's mixture policy: obs [N, d] -> [N, A]; node i goes
-    right with ``sigmoid((w_i . x + b_i) / temperature)``."""
+def soft_tree_features(params: dict, temperature: float) -> jax.Array:
+    """Each node's feature weights, ``entmax15(weights / temperature)``: sparse, non-negative,
+    summing to 1 over the features. [I, d]."""
+    return entmax15(params["weights"] / temperature)
+
+
+def entmoid15(x: jax.Array) -> jax.Array:
+    """The two-class 1.5-entmax ``entmax15([x, 0])[0]``: a sigmoid that reaches exactly 0 below
+    x = -2 and 1 above x = 2. [...] -> [...]."""
+    return entmax15(jnp.stack([x, jnp.zeros_like(x)], axis=-1))[..., 0]
+
+
+def soft_tree_logits(params: dict, obs: jax.Array, temperature: float = 1.0) -> jax.Array:
+    """The soft tree's logits, the path-probability mixture of the leaves' logits: obs [N, d] ->
+    [N, A]; node i goes right with ``entmoid15((x . beta_i - bias_i) / temperature)`` for the
+    feature weights ``beta`` of :func:`soft_tree_features`."""
     depth = depth_of(params["bias"].shape[0])
-    go_right = jax.nn.sigmoid((obs @ params["weights"].T + params["bias"]) / temperature)
-    probs = _path_weights(go_right, depth) @ jax.nn.softmax(params["leaf_logits"], axis=-1)
-    return jnp.log(jnp.maximum(probs, jnp.finfo(probs.dtype).tiny))
+    value = obs @ soft_tree_features(params, temperature).T - params["bias"]  # [N, I]
+    return _path_weights(entmoid15(value / temperature), depth) @ params["leaf_logits"]
 
 
-def crisp_soft_tree(params: dict) -> HardTree:
-    """D-SDT's discretisation of a soft tree into a hard tree (module docstring). A node whose
-    chosen weight is 0 always goes the way of ``sign(b)`` (threshold -+ float32 max)."""
-    weights, bias = params["weights"], params["bias"]
-    internal = bias.shape[0]
-    depth = depth_of(internal)
-    feature = jnp.argmax(jnp.abs(weights), axis=-1).astype(jnp.int32)
-    w = jnp.take_along_axis(weights, feature[:, None], axis=-1)[:, 0]
-    safe = jnp.where(w == 0, 1.0, w)
-    threshold = jnp.where(w == 0, jnp.where(bias > 0, -FLOAT32_MAX, FLOAT32_MAX), -bias / safe)
-    flip = (w < 0).astype(jnp.int32)
-    # new heap position -> node of the soft tree, level by level (left/right swapped under a flip)
-    orig = jnp.zeros(1, jnp.int32)
-    order = [orig]
-    for _ in range(depth):
-        f = flip[orig]
-        orig = jnp.stack([2 * orig + 1 + f, 2 * orig + 2 - f], axis=-1).reshape(-1)
-        order.append(orig)
-    nodes = jnp.concatenate(order[:-1])
-    leaves = order[-1] - internal
-    return HardTree(feature[nodes], threshold[nodes].astype(jnp.float32), params["leaf_logits"][leaves])
-
+def crisp_soft_tree(params: dict, temperature: float = 1.0) -> HardTree:
+    """D-SDT's discretisation of a soft tree into a hard tree (module docstring): node i tests its
+    heaviest feature j (largest ``beta_ij``, at least 1/d) against ``bias_i / beta_ij``, where its
+    soft split is at one half when the other weights are dropped; leaves keep their logits."""
+    beta = soft_tree_features(params, temperature)
+    feature = jnp.argmax(beta, axis=-1).astype(jnp.int32)
+    weight = jnp.take_along_axis(beta, feature[:, None], axis=-1)[:, 0]
+    return HardTree(feature, (params["bias"] / weight).astype(jnp.float32), params["leaf_logits"])
