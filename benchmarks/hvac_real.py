@@ -75,6 +75,26 @@ def controllers(path: Path) -> dict:
     return {"rule_based": float(real["rule_based"]), "best_constant": float(max(real["constant"]))}
 
 
+def learner_rows(store: Store, reference: dict) -> list[dict]:
+    """One row per learner and setting (algo, env, twin, budget, workers) in ``store``: its seeds'
+    greedy years (``returns``), mean, std, worst, how many beat ``reference``'s best constant
+    (None without one), simulated years and mean wall minutes per seed."""
+    groups: dict[tuple, list[dict]] = {}
+    for cell in store.data["cells"].values():
+        config = cell["config"]
+        group = (cell["algo"], cell["env"], cell["settings"]["twin"], config["total_steps"], config["num_envs"])
+        groups.setdefault(group, []).append(cell)
+    best_constant = reference.get("best_constant")
+    rows = []
+    for (algo, env_id, twin, steps, workers), cells in sorted(groups.items()):
+        returns = [c["return_per_seed"][0] for c in cells]
+        rows.append({"algo": algo, "env": env_id, "twin": twin, "years": steps / YEAR_STEPS, "workers": workers,
+                     "returns": returns, "mean": float(np.mean(returns)), "std": float(np.std(returns)),
+                     "worst": min(returns), "wall_minutes": sum(c["wall_seconds"] for c in cells) / len(cells) / 60,
+                     "above_constant": None if best_constant is None else sum(r > best_constant for r in returns)})
+    return rows
+
+
 def markdown(store: Store, reference: dict) -> str:
     lines = ["# HVAC in real EnergyPlus: learners trained in Sinergym (benchmarks/hvac_real.py)", "",
              "One greedy evaluation year per seed (mean ± std over seeds); each seed trained for the stated simulated "
@@ -83,18 +103,12 @@ def markdown(store: Store, reference: dict) -> str:
              "| learner | env | twin | seeds | simulated years / seed | workers | greedy return | worst seed | "
              "seeds above the best constant | wall time / seed |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    groups: dict[tuple, list[dict]] = {}
-    for cell in store.data["cells"].values():
-        config = cell["config"]
-        group = (cell["algo"], cell["env"], cell["settings"]["twin"], config["total_steps"], config["num_envs"])
-        groups.setdefault(group, []).append(cell)
-    best_constant = reference.get("best_constant")
-    for (algo, env_id, twin, steps, workers), cells in sorted(groups.items()):
-        returns = [c["return_per_seed"][0] for c in cells]
-        above = "—" if best_constant is None else f"{sum(r > best_constant for r in returns)} / {len(returns)}"
-        wall = sum(c["wall_seconds"] for c in cells) / len(cells) / 60
-        lines.append(f"| {algo} | `{env_id}` | {twin} | {len(cells)} | {steps / YEAR_STEPS:.2f} | {workers} | "
-                     f"{fmt(float(np.mean(returns)), float(np.std(returns)), 1)} | {min(returns):,.1f} | {above} | {wall:.1f} min |")
+    for row in learner_rows(store, reference):
+        seeds = len(row["returns"])
+        above = "—" if row["above_constant"] is None else f"{row['above_constant']} / {seeds}"
+        lines.append(f"| {row['algo']} | `{row['env']}` | {row['twin']} | {seeds} | {row['years']:.2f} | "
+                     f"{row['workers']} | {fmt(row['mean'], row['std'], 1)} | {row['worst']:,.1f} | {above} | "
+                     f"{row['wall_minutes']:.1f} min |")
     if reference:
         lines += ["", f"Controllers in real EnergyPlus (one year each, `benchmarks/results/hvac.json`): rule-based "
                       f"{reference['rule_based']:,.1f}, best constant action {reference['best_constant']:,.1f}."]

@@ -22,7 +22,10 @@ elsewhere (marked ‡). A cell with fewer seeds than its row says so.
 Writes ``benchmarks/results/table1.json`` and ``table1.md`` (``table1_quick.*`` with
 ``--quick``): mean ± std over seeds per cell, the best of each row in bold, the optimal value
 where one is known (Blackjack, Postman), the paper's own numbers (quoted; only those listed in
-/work/shared/REFERENCE.md are filled in), and each cell's wall time. A cell already in the JSON
+/work/shared/REFERENCE.md are filled in), each cell's wall time, and the HVAC row measured in real
+EnergyPlus (``benchmarks/hvac_real.py``'s stores ``hvac_real.json``, learners from no rules, and
+``hvac_real_rbc_anchor.json``, NSAC from the imitated RBC; beside the RBC and the best constant
+action of ``hvac.json``), which this script reports but does not train. A cell already in the JSON
 with the same settings (seeds, budget, episodes and the full resolved config) is not recomputed, so an interrupted run resumes where it stopped.
 An NSAC cell that ``benchmarks/robustness.py`` already ran with the same settings (its seeds
 0-9 batch, the same resolved config and episodes) is taken from ``robustness.json`` rather than
@@ -53,6 +56,7 @@ from benchmarks.bench_common import (
     register_short_hvac,
     run_cell,
 )
+from benchmarks.hvac_real import controllers, learner_rows
 from envs import blackjack, postman
 from nsac_jax.baselines.dqn import DQNConfig
 from nsac_jax.util.files import write_text_atomic
@@ -163,7 +167,38 @@ def optimal_values(store: Store, rows) -> dict:
     return cached
 
 
-def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict) -> str:
+# The real-EnergyPlus runs of benchmarks/hvac_real.py in the report: (store file, how each learner started).
+REAL_ENERGYPLUS = (("hvac_real.json", "no rules (its Table 1 settings on HVAC-1Zone-v0)"),
+                   ("hvac_real_rbc_anchor.json", "the imitated RBC, `anchor_kl = 0.05` (hvac_real_rbc_anchor.toml)"))
+
+
+def real_energyplus_lines(results: Path) -> list[str]:
+    """The report's section on the learners trained and evaluated in real EnergyPlus
+    (``benchmarks/hvac_real.py``'s stores in ``results``), beside the rule-based controller and the
+    best constant action; [] when no store has a cell."""
+    reference = controllers(results / "hvac.json")
+    rows = [(row, start) for name, start in REAL_ENERGYPLUS if (results / name).exists()
+            for row in learner_rows(Store(results / name, any_code=True), reference)]
+    if not rows:
+        return []
+    lines = ["", f"## HVAC in real EnergyPlus (`{rows[0][0]['env']}`, benchmarks/hvac_real.py)", "",
+             "Trained and evaluated in EnergyPlus itself (Sinergym): each seed trains for the stated simulated years "
+             "with the stated EnergyPlus workers, then runs one greedy year. The controllers run one year each "
+             "(benchmarks/hvac.py --real).", "",
+             "| learner | starts from | seeds | simulated years / seed | workers | greedy year, mean ± std | worst seed "
+             "| seeds above the best constant | wall time / seed |", "|---" * 9 + "|"]
+    for row, start in rows:
+        seeds = len(row["returns"])
+        above = "—" if row["above_constant"] is None else f"{row['above_constant']} / {seeds}"
+        lines.append(f"| {ALGO_NAMES[row['algo']]} | {start} | {seeds} | {row['years']:.2f} | {row['workers']} | "
+                     f"{fmt(row['mean'], row['std'], 1)} | {row['worst']:,.1f} | {above} | {row['wall_minutes']:.1f} min |")
+    for name, key in (("rule-based controller (RBC)", "rule_based"), ("best constant action", "best_constant")):
+        if key in reference:
+            lines.append(f"| {name} | — | — | — | — | {reference[key]:,.1f} | — | — | — |")
+    return lines
+
+
+def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict, real_energyplus: list[str] = ()) -> str:
     cells = store.data["cells"]
     optimal = store.data.get("optimal", {})
     title = "Table 1 (quick smoke-test settings: not comparable to the paper)" if quick else "Table 1, reproduced"
@@ -206,6 +241,7 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict) -> str:
               "[nodes]: SYMPOL's and D-SDT's trees, internal + leaf nodes after removing unreachable and redundant "
               "nodes (parameters: one per threshold plus one per leaf, the same number); [params]: NSAC's parameters.",
               "NSAC rank: its place among the learners of the row (1 = best)."]
+    lines += list(real_energyplus)
     lines += ["", "## Wall time per cell (s: compile + train + evaluation, all seeds together)", "",
               "| env | " + " | ".join(ALGO_NAMES[a] for a in algos) + " |", "|---" * (len(algos) + 1) + "|"]
     for env_id in env_ids:
@@ -274,7 +310,8 @@ def main(argv=None) -> int:
     done = {key.split("|")[0] for key in store.data["cells"]}
     report_envs = [e for e in all_envs if short_ids.get(e, e) in done]
     report_algos = [a for a in ALGOS if any(key.endswith(f"|{a}") for key in store.data["cells"])]
-    text = markdown(store, report_envs, report_algos, args.quick, short_ids)
+    text = markdown(store, report_envs, report_algos, args.quick, short_ids,
+                    [] if args.quick else real_energyplus_lines(args.out))
     write_text_atomic(args.out / ("table1_quick.md" if args.quick else "table1.md"), text)
     print(text)
     print(f"this invocation: {(time.perf_counter() - started) / 60:.1f} min", flush=True)

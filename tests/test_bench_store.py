@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from benchmarks.bench_common import Store, code_fingerprint
@@ -263,3 +264,29 @@ def test_the_real_energyplus_row_trains_each_seed_once_with_its_twins_settings(t
         hvac_real.main([*argv[:-4], "--config-nsac", str(bad)])
     lines = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(lines) == 1 and "--config-nsac" in lines[0] and "not valid TOML" in lines[0]
+
+
+def test_table1_reports_the_real_energyplus_runs_beside_the_controllers(tmp_path):
+    """table1.py's real-EnergyPlus section: one row per learner and start from hvac_real.py's stores, its
+    seeds' mean, std, worst and count above the best constant, then the controllers' years."""
+    from benchmarks import table1
+
+    (tmp_path / "hvac.json").write_text(json.dumps({"real": {"rule_based": -5000.0, "constant": [-9000.0, -7000.0]}}))
+    years = {"nsac": [-7500.0, -6500.0, -6000.0], "ppo": [-6900.0, -7100.0, -6800.0]}
+    for name, algos in (("hvac_real.json", ("nsac", "ppo")), ("hvac_real_rbc_anchor.json", ("nsac",))):
+        store = Store(tmp_path / name)
+        for algo in algos:
+            for seed, year in enumerate(years[algo] if name == "hvac_real.json" else [-5000.0] * 3):
+                record = {"algo": algo, "env": "sinergym:Eplus-5zone-hot-discrete-v1", "return_per_seed": [year],
+                          "wall_seconds": 600.0, "config": {"total_steps": 35_040 * 10, "num_envs": 4}}
+                store.put(f"{algo}|seed{seed}", {"seed": seed, "twin": "HVAC-1Zone-v0"}, record)
+    lines = table1.real_energyplus_lines(tmp_path)
+    rows = [line for line in lines if line.startswith("| ") and not line.startswith("| learner")]
+    assert len(rows) == 5
+    nsac, ppo, anchored, rbc, constant = rows
+    mean, std = np.mean(years["nsac"]), np.std(years["nsac"])
+    assert nsac.startswith("| NSAC | no rules") and f"| {mean:,.1f} ± {std:,.1f} | -7,500.0 | 2 / 3 | 10.0 min |" in nsac
+    assert ppo.startswith("| PPO | no rules") and "| 2 / 3 |" in ppo and "| 10.00 | 4 |" in ppo
+    assert anchored.startswith("| NSAC | the imitated RBC") and "| -5,000.0 ± 0.0 | -5,000.0 | 3 / 3 |" in anchored
+    assert "| -5,000.0 |" in rbc and rbc.startswith("| rule-based") and "| -7,000.0 |" in constant
+    assert table1.real_energyplus_lines(tmp_path / "nothing") == []
