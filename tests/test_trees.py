@@ -267,3 +267,64 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
         tree_learners.DSDTConfig(normalize_obs=True)
     with pytest.raises(ValueError, match="buffer_stages"):
         tree_learners.SympolConfig(buffer_stages=0)
+
+
+def tiny_dsdt(**overrides):
+    fields = dict(env="CartPole-v1", num_envs=2, rollout_steps=32, minibatch_size=32, num_epochs=1, depth=2,
+                  total_steps=4_096, eval_every=320, plateau_episodes=2, plateau_patience=2)
+    return tree_learners.DSDTConfig(**{**fields, **overrides})
+
+
+def np_reduce_on_plateau(values, patience, factor, rtol=1e-4):
+    """The scale after each value of a minimising plateau schedule (optax's rule, no cooldown)."""
+    best, count, scale, scales = np.inf, 0, 1.0, []
+    for value in values:
+        if value < (1 - rtol) * best:
+            best, count = value, 0
+        else:
+            count += 1
+        if count == patience:
+            scale, count = scale * factor, 0
+        scales.append(scale)
+    return scales
+
+
+def test_plateau_schedule_evaluates_each_period_once_and_scales_as_a_python_reference():
+    config = tiny_dsdt()
+    metrics = {k: np.asarray(v) for k, v in jax.jit(tree_learners.make_dsdt_train(config))(jax.random.key(0))
+               .metrics.items()}
+    steps_before = metrics["env_steps"] - config.num_envs * config.rollout_steps
+    due, last = [], 0
+    for u, steps in enumerate(steps_before):  # the first update, then the first update of each new period
+        due.append(u == 0 or steps // config.eval_every > last)
+        last = steps // config.eval_every if due[-1] else last
+    np.testing.assert_array_equal(np.isfinite(metrics["plateau_return"]), due)
+    scores = metrics["plateau_return"][np.array(due)]
+    expected = np.array(np_reduce_on_plateau(scores, config.plateau_patience, config.plateau_factor))
+    np.testing.assert_allclose(metrics["lr_scale"][np.array(due)], expected)
+    np.testing.assert_array_equal(metrics["lr_scale"], expected[np.cumsum(due) - 1])  # held between evaluations
+    assert expected.min() < 1.0 and sum(due) == 1 + (steps_before[-1] // config.eval_every)
+
+
+def test_plateau_scale_multiplies_the_actor_steps_and_leaves_the_critic_alone():
+    trainer = tree_learners.make_dsdt_trainer(tiny_dsdt())
+    state = trainer.init(jax.random.key(0))
+    grads = jax.tree.map(lambda p: jax.random.normal(jax.random.key(1), p.shape), state.params)
+
+    def steps(scale):
+        scaled = state.replace(plateau=state.plateau._replace(scale=jnp.float32(scale)))
+        return trainer.optimizer(None, scaled).update(grads, state.opt_state, state.params)[0]
+
+    full, quarter = steps(1.0), steps(0.25)
+    for a, b in zip(jax.tree.leaves(full[0]), jax.tree.leaves(quarter[0])):
+        np.testing.assert_allclose(np.asarray(b), 0.25 * np.asarray(a), rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(full[1]), jax.tree.leaves(quarter[1])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("field,value,message", [("plateau_factor", 1.0, "(0, 1)"), ("eval_every", 0, ">= 1"),
+                                                 ("reduce_lr", 1, "true or false")])
+def test_plateau_fields_are_checked(field, value, message):
+    with pytest.raises(ValueError, match=field) as info:
+        tiny_dsdt(**{field: value}).validate()
+    assert message in str(info.value)

@@ -163,8 +163,9 @@ class PPOTrainer(BaselineTrainer):
     def phases(self) -> tuple[Phase, ...]:
         return (Phase(self.config.num_updates, self.config.steps_per_update, self.shape),)
 
-    def optimizer(self, shape: RolloutShape | None = None) -> optax.GradientTransformation:
-        """One optimizer over (actor, critic) params: Adam on the summed loss, clipped."""
+    def optimizer(self, shape: RolloutShape | None = None, state=None) -> optax.GradientTransformation:
+        """One optimizer over (actor, critic) params: Adam on the summed loss, clipped. ``state``
+        (None at init) is the state it will update from, for learners whose steps depend on it."""
         c = self.config
         lr = c.lr
         if c.lr_schedule == "linear":
@@ -223,8 +224,9 @@ class PPOTrainer(BaselineTrainer):
         clip = c.clip_range
         if c.clip_schedule == "linear":
             clip = linear_schedule(c.clip_range, state.update / c.num_updates)
-        params, opt_state, loss = fit_minibatches(fit_key, state.params, state.opt_state, self.optimizer(shape),
-                                                  self.loss(clip), data, c.num_epochs, shape.minibatches)
+        optimizer = self.optimizer(shape, state)
+        params, opt_state, loss = fit_minibatches(fit_key, state.params, state.opt_state, optimizer, self.loss(clip),
+                                                  data, c.num_epochs, shape.minibatches)
         metrics = {
             "env_steps": shape.first_env_steps + (state.update - shape.first_update + 1) * n,
             "return_mean": recent_return(runner),
@@ -232,7 +234,8 @@ class PPOTrainer(BaselineTrainer):
             "entropy": jnp.mean(policy_entropy(traj.log_probs, traj.mask)),
             "finite": all_finite(params),
         }
-        state = PPOState(runner, params, opt_state, update_stats(state.obs_stats, traj.obs), key, state.update + 1)
+        state = state.replace(runner=runner, params=params, opt_state=opt_state,
+                              obs_stats=update_stats(state.obs_stats, traj.obs), key=key, update=state.update + 1)
         return state, metrics
 
     def greedy(self, state: PPOState, obs: jax.Array, mask: jax.Array | None = None) -> jax.Array:

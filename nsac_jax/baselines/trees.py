@@ -52,18 +52,22 @@ Per-env values are those the SYMPOL authors tuned for their D-SDT baseline:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import optax
+from flax import struct
+from optax.contrib import ReduceLROnPlateauState, reduce_on_plateau
 
-from nsac_jax.baselines.ppo import PPOConfig, PPOTrainer, RolloutShape
+from nsac_jax.baselines.ppo import PPOConfig, PPOState, PPOTrainer, RolloutShape
 from nsac_jax.core import trees
 from nsac_jax.core.rules import masked_logits
+from nsac_jax.learning.evaluate import episode_limit, evaluate
 from nsac_jax.learning.protocol import Phase, build_learner, train_function
-from nsac_jax.util.configfields import check_float, check_int
+from nsac_jax.util.configfields import check_bool, check_float, check_int
 
 COMMON_DEFAULTS: dict[str, Any] = dict(
     lr_schedule="constant", clip_range=0.1, clip_schedule="constant", total_steps=1_000_000, normalize_obs=False,
@@ -85,12 +89,24 @@ class TreeConfig(PPOConfig):
     hidden: tuple[int, ...] | None = None
     adam_eps: float | None = None
     depth: int | None = None
+    reduce_lr: bool = True
+    eval_every: int = 50_000
+    plateau_episodes: int = 5
+    plateau_patience: int = 3
+    plateau_factor: float = 0.5
 
     def validate(self, spec=None):
         super().validate(spec)
         check_int("depth", self.depth, 1, 12)
         if self.normalize_obs:
             raise ValueError("normalize_obs: expected false (the tree's thresholds are read on raw observations)")
+        check_bool("reduce_lr", self.reduce_lr)
+        check_int("eval_every", self.eval_every, 1)
+        check_int("plateau_episodes", self.plateau_episodes, 1, 10_000)
+        check_int("plateau_patience", self.plateau_patience, 1, 10_000)
+        check_float("plateau_factor", self.plateau_factor, 0.0, 1.0, low_open=True)
+        if self.plateau_factor == 1.0:
+            raise ValueError("plateau_factor: expected a number in (0, 1), got 1.0")
         return self
 
 
@@ -181,13 +197,83 @@ class DSDTConfig(TreeConfig):
         return self
 
 
+@struct.dataclass
+class TreeState(PPOState):
+    """PPO's state plus the plateau schedule of the actor's learning rates: optax's
+    ``reduce_on_plateau`` state (its ``scale`` multiplies every actor step), the ``eval_every``
+    period of the last evaluation (int32) and the key of the evaluation episodes (the same
+    episodes every time, as the authors evaluate on fixed seeds)."""
+
+    plateau: ReduceLROnPlateauState
+    last_eval: jax.Array
+    eval_key: jax.Array
+
+
 @dataclasses.dataclass(frozen=True)
 class TreeTrainer(PPOTrainer):
     """PPO with a tree actor: subclasses give the actor (``actor_init``, ``log_probs``), the
-    ``hard_tree`` it stands for, and the optimizer."""
+    ``hard_tree`` it stands for, and the actor's optimizer (``actor_optimizer``).
+
+    With ``reduce_lr`` (on, as in the authors' code), the actor's learning rates follow their
+    plateau schedule: after the first update and after each update that starts in a new
+    ``eval_every`` period of env steps, ``plateau_episodes`` greedy episodes of
+    :meth:`plateau_greedy` are scored and their mean return is fed to optax's
+    ``reduce_on_plateau(factor=plateau_factor, patience=plateau_patience)``. As the authors' code
+    does, the return itself is fed, and that transformation takes its value as a loss: the rates
+    halve after every ``plateau_patience`` evaluations that set no new *low*, so they decay while
+    the return holds or rises. The critic's rate stays."""
 
     def hard_tree(self, actor_params) -> trees.HardTree:
         raise NotImplementedError
+
+    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
+        raise NotImplementedError
+
+    def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
+        """The policy the plateau schedule scores: the hard tree's greedy actions [N]."""
+        return trees.greedy(self.hard_tree(actor_params), obs, mask)
+
+    @property
+    def plateau(self) -> optax.GradientTransformationExtraArgs:
+        c = self.config
+        return reduce_on_plateau(factor=c.plateau_factor, patience=c.plateau_patience)
+
+    def init(self, key: jax.Array) -> TreeState:
+        key, eval_key = jax.random.split(key)
+        state = super().init(key)
+        fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+        return TreeState(**fields, plateau=self.plateau.init(jnp.zeros(())), last_eval=jnp.zeros((), jnp.int32),
+                         eval_key=eval_key)
+
+    def update(self, state: TreeState, shape: RolloutShape | None = None):
+        c, shape = self.config, shape or self.shape
+        steps_before = shape.first_env_steps + (state.update - shape.first_update) * c.num_envs * shape.rollout_steps
+        state, metrics = super().update(state, shape)
+        if not c.reduce_lr:
+            return state, {**metrics, "lr_scale": state.plateau.scale}
+        period = (steps_before // c.eval_every).astype(jnp.int32)
+        due = (state.update == 1) | (period > state.last_eval)
+
+        def scored(plateau):
+            greedy = functools.partial(self.plateau_greedy, state.params[0])
+            score = jnp.mean(evaluate(state.eval_key, self.env, self.env_params, greedy, c.plateau_episodes,
+                                      episode_limit(self.env_params), self.masked))
+            return self.plateau.update(updates=jnp.zeros(()), state=plateau, value=score)[1], score
+
+        plateau, score = jax.lax.cond(due, scored, lambda plateau: (plateau, jnp.float32(jnp.nan)), state.plateau)
+        state = state.replace(plateau=plateau, last_eval=jnp.where(due, period, state.last_eval))
+        return state, {**metrics, "lr_scale": plateau.scale, "plateau_return": score}
+
+    def optimizer(self, shape: RolloutShape | None = None, state: TreeState | None = None):
+        """The actor's optimizer, its steps times the plateau scale of ``state`` (1 at init), and
+        the critic's clipped AdamW (``lr``), each on its own network."""
+        c = self.config
+        scale = 1.0 if state is None else state.plateau.scale
+        critic = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adamw(c.lr, eps=c.adam_eps))
+        return optax.multi_transform({"actor": optax.chain(self.actor_optimizer(shape), optax.scale(scale)),
+                                      "critic": critic},
+                                     lambda params: (jax.tree.map(lambda _: "actor", params[0]),
+                                                     jax.tree.map(lambda _: "critic", params[1])))
 
     def acting(self, actor_params, inputs):
         def act(key, obs, mask):
@@ -195,10 +281,6 @@ class TreeTrainer(PPOTrainer):
             return jax.random.categorical(key, logp).astype(jnp.int32), logp
 
         return act
-
-    def critic_optimizer(self) -> optax.GradientTransformation:
-        c = self.config
-        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adamw(c.lr, eps=c.adam_eps))
 
     def greedy(self, state, obs: jax.Array, mask: jax.Array | None = None) -> jax.Array:
         return trees.greedy(self.hard_tree(state.params[0]), obs, mask)
@@ -243,9 +325,9 @@ class SympolTrainer(TreeTrainer):
             size //= 2
         return size
 
-    def optimizer(self, shape: RolloutShape | None = None) -> optax.GradientTransformation:
-        """Actor: gradients averaged over ``shape.accumulate`` minibatches, clipped, then Adam on
-        split values and AdamW on split logits and leaves; critic: its own clipped AdamW."""
+    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
+        """Gradients averaged over ``shape.accumulate`` minibatches, clipped, then Adam on split
+        values and AdamW on split logits and leaves."""
         c = self.config
         accumulate = (shape or self.phases()[0].setting).accumulate
         parts = optax.multi_transform(
@@ -253,8 +335,7 @@ class SympolTrainer(TreeTrainer):
              "split_logits": optax.adamw(c.lr_split_logits, weight_decay=c.weight_decay),
              "leaf_logits": optax.adamw(c.lr_leaves, weight_decay=c.weight_decay)},
             _gradtree_labels)
-        actor = optax.MultiSteps(optax.chain(optax.clip_by_global_norm(c.max_grad_norm), parts), accumulate)
-        return _per_network(actor, self.critic_optimizer())
+        return optax.MultiSteps(optax.chain(optax.clip_by_global_norm(c.max_grad_norm), parts), accumulate)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,23 +350,21 @@ class DSDTTrainer(TreeTrainer):
     def hard_tree(self, actor_params) -> trees.HardTree:
         return trees.crisp_soft_tree(actor_params, self.config.temperature)
 
-    def optimizer(self, shape: RolloutShape | None = None) -> optax.GradientTransformation:
+    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
         c = self.config
-        actor = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.actor_lr, eps=c.adam_eps))
-        return _per_network(actor, self.critic_optimizer())
+        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.actor_lr, eps=c.adam_eps))
+
+    def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
+        """The soft tree's greedy actions [N]: the authors' plateau scores the soft tree, not its
+        discretisation."""
+        logits = trees.soft_tree_logits(actor_params, obs, self.config.temperature)
+        return jnp.argmax(masked_logits(logits, mask), axis=-1).astype(jnp.int32)
 
 
 def _gradtree_labels(params):
     """Each leaf's GradTree part (the key of its params dict), wherever the dict sits in ``params``."""
     return jax.tree_util.tree_map_with_path(lambda path, _: next(p.key for p in reversed(path) if hasattr(p, "key")),
                                             params)
-
-
-def _per_network(actor: optax.GradientTransformation, critic: optax.GradientTransformation):
-    """One transformation over ``(actor params, critic params)`` applying each its own."""
-    return optax.multi_transform({"actor": actor, "critic": critic},
-                                 lambda params: (jax.tree.map(lambda _: "actor", params[0]),
-                                                 jax.tree.map(lambda _: "critic", params[1])))
 
 
 def make_sympol_trainer(config: SympolConfig) -> SympolTrainer:

@@ -325,7 +325,8 @@ def exact_policy_return(policy, env_id: str) -> float:
 
 
 CURVE_COLUMNS = ("entropy", "kl", "kl_coef", "rules", "rules_changed", "replacement_accepted", "value_loss", "reward_max",
-                 "step_scale", "validation_gain", "anchor_kl")
+                 "step_scale", "validation_gain", "anchor_kl", "lr_scale",
+                 "plateau_return")
 
 
 def _cell(value) -> str:
