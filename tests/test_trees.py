@@ -260,7 +260,9 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
     c = tree_learners.SympolConfig(env="CartPole-v1")
     assert (c.depth, c.num_envs, c.rollout_steps, c.num_epochs, c.clip_range) == (7, 7, 64, 7, 0.1)
     assert sum(u * c.steps_per_update * 2**k for k, u in enumerate(c.stage_updates)) <= c.total_steps
-    assert tree_learners.DSDTConfig(env="Acrobot-v1").depth == 6
+    assert (c.dynamic_buffer, c.dynamic_batch, c.reduce_lr) == (True, True, True)
+    d = tree_learners.DSDTConfig(env="Acrobot-v1")
+    assert (d.depth, d.dynamic_buffer, d.dynamic_batch, d.reduce_lr) == (6, False, True, False)
     with pytest.raises(ValueError, match=r"depth: expected an integer in \[1, 12\]"):
         tree_learners.SympolConfig(depth=0)
     with pytest.raises(ValueError, match="normalize_obs"):
@@ -269,9 +271,41 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
         tree_learners.SympolConfig(buffer_stages=0)
 
 
+def authors_loop(total, envs, steps, dynamic_buffer, dynamic_batch, stages=8):
+    """(rollout steps per env, minibatches averaged per actor step) of each update of the
+    authors' loop (``ppo_gymnax.py``), stopping before an update past ``total``."""
+    done, out = 0, []
+    while True:
+        factor = int(2 ** (np.ceil((done + 1) * stages / (1 + total)) - 1))
+        rollout = steps * (factor if dynamic_buffer else 1)
+        if done + envs * rollout > total:
+            return out
+        out.append((rollout, factor if dynamic_batch else 1))
+        done += envs * rollout
+
+
+@pytest.mark.parametrize("config", [
+    tree_learners.SympolConfig(env="CartPole-v1"),  # the growing buffer and batch
+    tree_learners.DSDTConfig(env="CartPole-v1"),  # static rollouts, the growing batch
+    tree_learners.DSDTConfig(env="Acrobot-v1", total_steps=300_000, dynamic_batch=False),  # one shape: one phase
+])
+def test_phases_follow_the_authors_buffer_and_batch_schedule(config):
+    trainer = tree_learners.make_sympol_trainer(config) if isinstance(config, tree_learners.SympolConfig) else \
+        tree_learners.make_dsdt_trainer(config)
+    phases = trainer.phases()
+    updates = [(p.setting.rollout_steps, p.setting.accumulate) for p in phases for _ in range(p.updates)]
+    assert updates == authors_loop(config.total_steps, config.num_envs, config.rollout_steps, config.dynamic_buffer,
+                                   config.dynamic_batch)
+    assert len(phases) == len(set(updates))  # stages of one shape are one phase (one compilation)
+    starts = np.cumsum([0] + [p.updates for p in phases])[:-1]
+    assert [p.setting.first_update for p in phases] == list(starts)
+    assert [p.setting.first_env_steps for p in phases] == [config.num_envs * sum(r for r, _ in updates[:s])
+                                                          for s in starts]
+
+
 def tiny_dsdt(**overrides):
     fields = dict(env="CartPole-v1", num_envs=2, rollout_steps=32, minibatch_size=32, num_epochs=1, depth=2,
-                  total_steps=4_096, eval_every=320, plateau_episodes=2, plateau_patience=2)
+                  total_steps=4_096, eval_every=320, plateau_episodes=2, plateau_patience=2, reduce_lr=True)
     return tree_learners.DSDTConfig(**{**fields, **overrides})
 
 

@@ -7,18 +7,25 @@ the raw observations, as the tree does (``normalize_obs`` is refused).
 **SYMPOL** (Marton et al., ICLR 2025): the actor is a GradTree (:mod:`nsac_jax.core.trees`), a
 hard axis-aligned tree of depth ``depth`` (7) learned through straight-through gradients; what
 acts, what is evaluated and what is saved is that same hard tree. Its stabilising details, as
-the authors' code runs them:
+the authors' code (``ppo_gymnax.py``) runs them, shared by both learners where their runs use them:
 
-- *dynamic rollout buffer*: the run is split into ``buffer_stages`` (8) equal shares of
-  ``total_steps``; in stage k = 0..7 each update collects ``rollout_steps * 2^k`` steps per env
-  (``rollout_steps`` is the initial length: the paper's ``n_steps // 8``, at least 16). The stage
-  of an update is ``ceil((g + 1) K / (T + 1)) - 1`` for ``g`` env steps done, as in their loop;
-- *dynamic batch size*: minibatches stay ``minibatch_size`` (64) samples, but the actor's
-  gradients are averaged over ``2^k`` minibatches per optimizer step (gradient accumulation,
-  ``optax.MultiSteps``), so its batch grows with the buffer; the critic steps every minibatch;
+- *dynamic rollout buffer* (``dynamic_buffer``; SYMPOL only, as their runs pass
+  ``--dynamic_buffer`` for SYMPOL alone): the run is split into ``buffer_stages`` (8) equal
+  shares of ``total_steps``; in stage k = 0..7 each update collects ``rollout_steps * 2^k``
+  steps per env (``rollout_steps`` is the initial length: the paper's ``n_steps // 8``, at
+  least 16). The stage of an update is ``ceil((g + 1) K / (T + 1)) - 1`` for ``g`` env steps
+  done, as in their loop;
+- *dynamic batch size* (``dynamic_batch``; both, their default): minibatches stay
+  ``minibatch_size`` samples, but in stage k the actor's gradients are averaged over ``2^k``
+  minibatches per optimizer step (gradient accumulation, ``optax.MultiSteps``), so its batch
+  grows through the run; the critic steps every minibatch;
 - *separate optimizers*: the critic has its own AdamW (``lr``), each clipped to global norm
-  ``max_grad_norm``; the actor has Adam on the split values (``lr_split_values``) and AdamW
-  (``weight_decay``) on the split logits (``lr_split_logits``) and the leaves (``lr_leaves``).
+  ``max_grad_norm``; SYMPOL's actor has Adam on the split values (``lr_split_values``) and
+  AdamW (``weight_decay``) on the split logits (``lr_split_logits``) and the leaves
+  (``lr_leaves``);
+- *plateau schedule* (``reduce_lr``; SYMPOL only, as their tuned configs set it): the actor's
+  learning rates follow :class:`TreeTrainer`'s reduce-on-plateau of 5 greedy episodes every
+  50k env steps.
 
 Per-env hyperparameters are the authors' tuned ones (``configs.py`` of their repository):
 
@@ -30,12 +37,15 @@ Per-env hyperparameters are the authors' tuned ones (``configs.py`` of their rep
 | others (their argument defaults) | 8 | 32 | 5 | 0.99 | 0.95 | 0.01 | 0.5 | 1e-3 / 1e-3 / 1e-3 | 1e-3 |
 
 Everywhere: clip range 0.1, minibatch 64, no advantage normalisation on the three tuned envs
-(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256, 1M steps. Not done:
-their reduce-on-plateau of the actor's learning rates (driven by 5 greedy evaluation episodes
-every 50k steps) and stochastic weight averaging (``optax_swag``), see README.
+(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256, 1M steps. Their
+tuned configs also switch on stochastic weight averaging (``optax_swag``); that transformation
+only gathers iterate statistics in the optimizer state and passes the updates through, and
+their evaluation reads the parameters, so it does not change the tree and is not run here.
 
-**D-SDT** (Silva et al., AISTATS 2020): the actor is a soft decision tree trained with plain PPO
-(one optimizer, static rollouts), in the form the SYMPOL authors run as their D-SDT baseline:
+**D-SDT** (Silva et al., AISTATS 2020): the actor is a soft decision tree trained with PPO (one
+Adam, static rollouts, the growing actor batch, no plateau schedule: their D-SDT runs pass no
+``--dynamic_buffer`` and their tuned D-SDT configs set ``reduce_lr`` false), in the form the
+SYMPOL authors run as their D-SDT baseline:
 entmax feature weights per node and entmax splits at ``temperature``, leaves mixing logits
 (:mod:`nsac_jax.core.trees`); the policy that is evaluated and saved is its discretisation
 :func:`~nsac_jax.core.trees.crisp_soft_tree` (each split's heaviest feature, arg-max leaves).
@@ -89,7 +99,10 @@ class TreeConfig(PPOConfig):
     hidden: tuple[int, ...] | None = None
     adam_eps: float | None = None
     depth: int | None = None
-    reduce_lr: bool = True
+    dynamic_buffer: bool | None = None
+    dynamic_batch: bool = True
+    buffer_stages: int = 8
+    reduce_lr: bool | None = None
     eval_every: int = 50_000
     plateau_episodes: int = 5
     plateau_patience: int = 3
@@ -100,6 +113,9 @@ class TreeConfig(PPOConfig):
         check_int("depth", self.depth, 1, 12)
         if self.normalize_obs:
             raise ValueError("normalize_obs: expected false (the tree's thresholds are read on raw observations)")
+        check_bool("dynamic_buffer", self.dynamic_buffer)
+        check_bool("dynamic_batch", self.dynamic_batch)
+        check_int("buffer_stages", self.buffer_stages, 1, 16)
         check_bool("reduce_lr", self.reduce_lr)
         check_int("eval_every", self.eval_every, 1)
         check_int("plateau_episodes", self.plateau_episodes, 1, 10_000)
@@ -108,6 +124,30 @@ class TreeConfig(PPOConfig):
         if self.plateau_factor == 1.0:
             raise ValueError("plateau_factor: expected a number in (0, 1), got 1.0")
         return self
+
+    def stage_rollout_steps(self, stage: int) -> int:
+        """Steps per env of an update in buffer stage ``stage``: ``rollout_steps * 2^stage`` with
+        ``dynamic_buffer``, else ``rollout_steps``."""
+        return self.rollout_steps * (2**stage if self.dynamic_buffer else 1)
+
+    @property
+    def stage_updates(self) -> tuple[int, ...]:
+        """Updates per buffer stage, from the authors' loop: with ``g`` env steps done, the
+        stage is ``ceil((g + 1) K / (T + 1)) - 1`` (``K = buffer_stages``) and the update adds
+        ``E * stage_rollout_steps(stage)`` steps; unlike their loop, an update that would go past
+        ``total_steps`` is not made."""
+        counts, done, k = [0] * self.buffer_stages, 0, self.buffer_stages
+        while True:
+            stage = min(k - 1, math.ceil((done + 1) * k / (self.total_steps + 1)) - 1)
+            size = self.num_envs * self.stage_rollout_steps(stage)
+            if done + size > self.total_steps:
+                return tuple(counts)
+            counts[stage] += 1
+            done += size
+
+    @property
+    def num_updates(self) -> int:
+        return sum(self.stage_updates)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,46 +170,26 @@ class SympolConfig(TreeConfig):
     DEFAULTS: ClassVar[dict[str, Any]] = dict(
         COMMON_DEFAULTS, num_envs=8, rollout_steps=32, minibatch_size=64, num_epochs=5, ent_coef=0.01, vf_coef=0.5,
         lr=1e-3, lr_split_values=1e-3, lr_split_logits=1e-3, lr_leaves=1e-3, max_grad_norm=1000.0,
-        normalize_advantages=True, depth=7,
+        normalize_advantages=True, depth=7, dynamic_buffer=True, reduce_lr=True,
     )
 
     lr_split_values: float | None = None
     lr_split_logits: float | None = None
     lr_leaves: float | None = None
     weight_decay: float = 1e-4
-    buffer_stages: int = 8
 
     def validate(self, spec=None) -> SympolConfig:
         super().validate(spec)
         for name in ("lr_split_values", "lr_split_logits", "lr_leaves"):
             check_float(name, getattr(self, name), 0.0, math.inf, low_open=True)
         check_float("weight_decay", self.weight_decay, 0.0, math.inf)
-        check_int("buffer_stages", self.buffer_stages, 1, 16)
         return self
-
-    @property
-    def stage_updates(self) -> tuple[int, ...]:
-        """Updates per buffer stage, from the authors' loop: with ``g`` env steps done, the
-        stage is ``ceil((g + 1) K / (T + 1)) - 1`` and the update adds ``E S 2^stage`` steps;
-        unlike their loop, an update that would go past ``total_steps`` is not made."""
-        counts, done, k = [0] * self.buffer_stages, 0, self.buffer_stages
-        while True:
-            stage = min(k - 1, math.ceil((done + 1) * k / (self.total_steps + 1)) - 1)
-            size = self.steps_per_update * 2**stage
-            if done + size > self.total_steps:
-                return tuple(counts)
-            counts[stage] += 1
-            done += size
-
-    @property
-    def num_updates(self) -> int:
-        return sum(self.stage_updates)
 
 
 @dataclasses.dataclass(frozen=True)
 class DSDTConfig(TreeConfig):
     """D-SDT: soft decision tree actor (entmax feature weights and splits at ``temperature``)
-    with one Adam at ``actor_lr``; static rollouts (module docstring)."""
+    with one Adam at ``actor_lr``; static rollouts, a growing actor batch (module docstring)."""
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
         "CartPole-v1": dict(depth=7, num_envs=15, rollout_steps=512, minibatch_size=128, num_epochs=4, ent_coef=0.0,
@@ -185,6 +205,7 @@ class DSDTConfig(TreeConfig):
     DEFAULTS: ClassVar[dict[str, Any]] = dict(
         COMMON_DEFAULTS, num_envs=8, rollout_steps=256, minibatch_size=128, num_epochs=5, ent_coef=0.01, vf_coef=0.5,
         lr=1e-3, actor_lr=1e-3, max_grad_norm=0.5, normalize_advantages=True, depth=7, temperature=1.0,
+        dynamic_buffer=False, reduce_lr=False,
     )
 
     actor_lr: float | None = None
@@ -226,7 +247,8 @@ class TreeTrainer(PPOTrainer):
     def hard_tree(self, actor_params) -> trees.HardTree:
         raise NotImplementedError
 
-    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
+    def actor_optimizer(self) -> optax.GradientTransformation:
+        """The actor's optimizer of one averaged gradient."""
         raise NotImplementedError
 
     def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
@@ -264,14 +286,43 @@ class TreeTrainer(PPOTrainer):
         state = state.replace(plateau=plateau, last_eval=jnp.where(due, period, state.last_eval))
         return state, {**metrics, "lr_scale": plateau.scale, "plateau_return": score}
 
+    def phases(self) -> tuple[Phase, ...]:
+        """One phase per buffer stage with updates (stages of equal shape merged): rollouts of
+        ``stage_rollout_steps(k)`` per env and, with ``dynamic_batch``, the actor's gradients
+        averaged over ``2^k`` minibatches (module docstring)."""
+        c, out, first_update, first_steps = self.config, [], 0, 0
+        for stage, updates in enumerate(c.stage_updates):
+            if updates == 0:
+                continue
+            steps, accumulate = c.stage_rollout_steps(stage), 2**stage if c.dynamic_batch else 1
+            if out and (out[-1].setting.rollout_steps, out[-1].setting.accumulate) == (steps, accumulate):
+                out[-1] = out[-1]._replace(updates=out[-1].updates + updates)
+            else:
+                shape = RolloutShape(steps, (c.num_envs * steps) // self.minibatch_base, accumulate, first_update,
+                                     first_steps)
+                out.append(Phase(updates, c.num_envs * steps, shape))
+            first_update += updates
+            first_steps += updates * c.num_envs * steps
+        return tuple(out)
+
+    @property
+    def minibatch_base(self) -> int:
+        """``minibatch_size``, halved until the first stage's rollout holds two (as the authors do)."""
+        size = self.config.minibatch_size
+        while self.config.steps_per_update // size < 2 and size > 1:
+            size //= 2
+        return size
+
     def optimizer(self, shape: RolloutShape | None = None, state: TreeState | None = None):
-        """The actor's optimizer, its steps times the plateau scale of ``state`` (1 at init), and
-        the critic's clipped AdamW (``lr``), each on its own network."""
+        """The actor's optimizer on gradients averaged over ``shape.accumulate`` minibatches, its
+        steps times the plateau scale of ``state`` (1 at init), and the critic's clipped AdamW
+        (``lr``) stepping every minibatch, each on its own network."""
         c = self.config
+        accumulate = (shape or self.phases()[0].setting).accumulate
         scale = 1.0 if state is None else state.plateau.scale
+        actor = optax.chain(optax.MultiSteps(self.actor_optimizer(), accumulate), optax.scale(scale))
         critic = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adamw(c.lr, eps=c.adam_eps))
-        return optax.multi_transform({"actor": optax.chain(self.actor_optimizer(shape), optax.scale(scale)),
-                                      "critic": critic},
+        return optax.multi_transform({"actor": actor, "critic": critic},
                                      lambda params: (jax.tree.map(lambda _: "actor", params[0]),
                                                      jax.tree.map(lambda _: "critic", params[1])))
 
@@ -303,39 +354,15 @@ class SympolTrainer(TreeTrainer):
     def hard_tree(self, actor_params) -> trees.HardTree:
         return trees.gradtree_hard(actor_params)
 
-    def phases(self) -> tuple[Phase, ...]:
-        """One phase per buffer stage that has updates (module docstring)."""
-        c, out, first_update, first_steps = self.config, [], 0, 0
-        base = self.minibatch_base
-        for stage, updates in enumerate(c.stage_updates):
-            if updates == 0:
-                continue
-            steps = c.rollout_steps * 2**stage
-            shape = RolloutShape(steps, (c.num_envs * steps) // base, 2**stage, first_update, first_steps)
-            out.append(Phase(updates, c.num_envs * steps, shape))
-            first_update += updates
-            first_steps += updates * c.num_envs * steps
-        return tuple(out)
-
-    @property
-    def minibatch_base(self) -> int:
-        """``minibatch_size``, halved until the first stage's rollout holds two (as the authors do)."""
-        size = self.config.minibatch_size
-        while self.config.steps_per_update // size < 2 and size > 1:
-            size //= 2
-        return size
-
-    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
-        """Gradients averaged over ``shape.accumulate`` minibatches, clipped, then Adam on split
-        values and AdamW on split logits and leaves."""
+    def actor_optimizer(self) -> optax.GradientTransformation:
+        """Clipped, then Adam on split values and AdamW on split logits and leaves."""
         c = self.config
-        accumulate = (shape or self.phases()[0].setting).accumulate
         parts = optax.multi_transform(
             {"split_values": optax.adam(c.lr_split_values),
              "split_logits": optax.adamw(c.lr_split_logits, weight_decay=c.weight_decay),
              "leaf_logits": optax.adamw(c.lr_leaves, weight_decay=c.weight_decay)},
             _gradtree_labels)
-        return optax.MultiSteps(optax.chain(optax.clip_by_global_norm(c.max_grad_norm), parts), accumulate)
+        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,7 +377,7 @@ class DSDTTrainer(TreeTrainer):
     def hard_tree(self, actor_params) -> trees.HardTree:
         return trees.crisp_soft_tree(actor_params, self.config.temperature)
 
-    def actor_optimizer(self, shape: RolloutShape | None) -> optax.GradientTransformation:
+    def actor_optimizer(self) -> optax.GradientTransformation:
         c = self.config
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.actor_lr, eps=c.adam_eps))
 
