@@ -218,3 +218,34 @@ def test_qtable_q_init_starts_every_entry_there_and_updates_match_a_python_repla
         qtable.QTableConfig(q_init=float("inf"))
     with pytest.raises(ValueError, match="q_init"):
         qtable.QTablePolicy.from_dict({**doc, "q_init": "high"})
+
+
+def test_evaluation_stops_once_every_episode_ended_and_takes_no_step_when_disabled():
+    """The shared evaluation against a fixed-length scan over the same keys (the episodes' returns
+    do not depend on stopping early), and a vmapped batch of disabled flags returns zeros."""
+    from nsac_jax.learning.rollout import env_step, reset_runner
+
+    env, params = envs.make("CartPole-v1")
+
+    def lean(obs, mask):  # push the way the pole turns: episodes of different lengths, all under 500 steps
+        return (obs[:, 3] > 0).astype(jnp.int32)
+
+    def fixed_length(key, episodes, steps):
+        reset_key, key = jax.random.split(key)
+        runner = reset_runner(reset_key, env, params, episodes)
+
+        def step(carry, step_key):
+            runner, total, active = carry
+            runner, reward, _, done, *_ = env_step(step_key, env, params, runner, lean(runner.obs, runner.mask))
+            return (runner, total + jnp.where(active, reward, 0.0), active & ~done), None
+
+        init = (runner, jnp.zeros(episodes), jnp.ones(episodes, bool))
+        return jax.lax.scan(step, init, jax.random.split(key, steps))[0][1]
+
+    key = jax.random.key(3)
+    got = np.asarray(jax.jit(lambda k: evaluate(k, env, params, lean, 6, 500))(key))
+    np.testing.assert_array_equal(got, np.asarray(jax.jit(lambda k: fixed_length(k, 6, 500))(key)))
+    assert len(set(got.tolist())) > 1 and got.max() < 500  # episodes end at different steps, all before the limit
+    flags = jnp.array([True, False, True])
+    batched = np.asarray(jax.jit(jax.vmap(lambda e: evaluate(key, env, params, lean, 6, 500, enabled=e)))(flags))
+    np.testing.assert_array_equal(batched, np.stack([got, np.zeros(6), got]))

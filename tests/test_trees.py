@@ -12,9 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from nsac_jax import cli
 from nsac_jax.baselines import trees as tree_learners
 from nsac_jax.core import trees
+from nsac_jax.learning.evaluate import evaluate
 from nsac_jax.policies.tree_policy import TreePolicy
 
 DEPTH, D, A = 3, 4, 3
@@ -225,10 +227,14 @@ def test_learner_improves_on_cartpole_and_its_tree_file_works_in_every_command(a
     policy = TreePolicy.load(path)
     assert TreePolicy.from_dict(json.loads(policy.to_json())).to_dict() == policy.to_dict()  # round trip
     capsys.readouterr()
-    # nsac eval of the file runs the greedy tree (on other episodes than the run's evaluation)
+    # nsac eval of the file gives the return of the trained hard tree, evaluated here through the jitted path
     assert cli.main(["eval", "--policy", str(path), "--env", "CartPole-v1", "--episodes", "10", "--json"]) == 0
     evaluated = json.loads(capsys.readouterr().out)["return_mean"]
-    assert evaluated > (threshold if measure == "final_return_mean" else 8.0)
+    env, env_params = envs.make("CartPole-v1")
+    hard = trees.HardTree(jnp.asarray(policy.feature, jnp.int32), jnp.asarray(policy.threshold),
+                          jnp.asarray(policy.leaf_logits))
+    returns = evaluate(jax.random.key(0), env, env_params, lambda obs, mask: trees.greedy(hard, obs, mask), 10, 500)
+    assert evaluated == pytest.approx(float(jnp.mean(returns)))
     assert cli.main(["rules", "--policy", str(path)]) == 0
     text = capsys.readouterr().out
     assert text.startswith("decision tree for CartPole-v1") and f"{policy.complexity()['nodes']} nodes" in text
@@ -263,6 +269,7 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
     assert (c.dynamic_buffer, c.dynamic_batch, c.reduce_lr) == (True, True, True)
     d = tree_learners.DSDTConfig(env="Acrobot-v1")
     assert (d.depth, d.dynamic_buffer, d.dynamic_batch, d.reduce_lr) == (6, False, True, False)
+    assert tree_learners.DSDTConfig(env="Blackjack-v1").reduce_lr  # an env they did not tune: their argument default
     with pytest.raises(ValueError, match=r"depth: expected an integer in \[1, 12\]"):
         tree_learners.SympolConfig(depth=0)
     with pytest.raises(ValueError, match="normalize_obs"):

@@ -43,20 +43,22 @@ only gathers iterate statistics in the optimizer state and passes the updates th
 their evaluation reads the parameters, so it does not change the tree and is not run here.
 
 **D-SDT** (Silva et al., AISTATS 2020): the actor is a soft decision tree trained with PPO (one
-Adam, static rollouts, the growing actor batch, no plateau schedule: their D-SDT runs pass no
-``--dynamic_buffer`` and their tuned D-SDT configs set ``reduce_lr`` false), in the form the
-SYMPOL authors run as their D-SDT baseline:
+Adam, static rollouts, the growing actor batch; their D-SDT runs pass no ``--dynamic_buffer``,
+and their ``static_batch`` default leaves the batch growing, their comment "do not accumulate
+gradients for SDT's" notwithstanding), with the plateau schedule off on the three tuned envs
+(their tuned D-SDT configs set ``reduce_lr`` false) and on elsewhere (their argument default),
+in the form the SYMPOL authors run as their D-SDT baseline:
 entmax feature weights per node and entmax splits at ``temperature``, leaves mixing logits
 (:mod:`nsac_jax.core.trees`); the policy that is evaluated and saved is its discretisation
 :func:`~nsac_jax.core.trees.crisp_soft_tree` (each split's heaviest feature, arg-max leaves).
 Per-env values are those the SYMPOL authors tuned for their D-SDT baseline:
 
-| env | depth | E | S | minibatch | epochs | ent | lr actor / critic | max grad norm | temperature | norm. adv. |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| CartPole-v1 | 7 | 15 | 512 | 128 | 4 | 0.0 | 9.26e-4 / 1.24e-4 | 0.1 | 1.0 | yes |
-| Acrobot-v1 | 6 | 6 | 128 | 128 | 10 | 0.1 | 1.68e-3 / 3.20e-4 | 0.1 | 0.5 | no |
-| MountainCar-v0 | 8 | 4 | 128 | 64 | 3 | 0.0 | 3.94e-3 / 2.47e-3 | 0.5 | 1.0 | yes |
-| others | 7 | 8 | 256 | 128 | 5 | 0.01 | 1e-3 / 1e-3 | 0.5 | 1.0 | yes |
+| env | depth | E | S | minibatch | epochs | ent | lr actor / critic | max grad norm | temperature | norm. adv. | plateau |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| CartPole-v1 | 7 | 15 | 512 | 128 | 4 | 0.0 | 9.26e-4 / 1.24e-4 | 0.1 | 1.0 | yes | off |
+| Acrobot-v1 | 6 | 6 | 128 | 128 | 10 | 0.1 | 1.68e-3 / 3.20e-4 | 0.1 | 0.5 | no | off |
+| MountainCar-v0 | 8 | 4 | 128 | 64 | 3 | 0.0 | 3.94e-3 / 2.47e-3 | 0.5 | 1.0 | yes | off |
+| others | 7 | 8 | 256 | 128 | 5 | 0.01 | 1e-3 / 1e-3 | 0.5 | 1.0 | yes | on |
 """
 
 from __future__ import annotations
@@ -194,18 +196,19 @@ class DSDTConfig(TreeConfig):
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
         "CartPole-v1": dict(depth=7, num_envs=15, rollout_steps=512, minibatch_size=128, num_epochs=4, ent_coef=0.0,
                             actor_lr=9.255e-4, lr=1.238e-4, max_grad_norm=0.1, normalize_advantages=True,
-                            temperature=1.0, vf_coef=0.5),
+                            temperature=1.0, vf_coef=0.5, reduce_lr=False),
         "Acrobot-v1": dict(depth=6, num_envs=6, rollout_steps=128, minibatch_size=128, num_epochs=10, ent_coef=0.1,
                            actor_lr=1.6799276982439016e-3, lr=3.204461305956749e-4, max_grad_norm=0.1,
-                           normalize_advantages=False, temperature=0.5, vf_coef=0.5),
+                           normalize_advantages=False, temperature=0.5, vf_coef=0.5, reduce_lr=False),
         "MountainCar-v0": dict(depth=8, num_envs=4, rollout_steps=128, minibatch_size=64, num_epochs=3, ent_coef=0.0,
                                gae_lambda=0.9, actor_lr=3.937312675632405e-3, lr=2.474020951866176e-3,
-                               max_grad_norm=0.5, normalize_advantages=True, temperature=1.0, vf_coef=0.75),
+                               max_grad_norm=0.5, normalize_advantages=True, temperature=1.0, vf_coef=0.75,
+                               reduce_lr=False),
     }
     DEFAULTS: ClassVar[dict[str, Any]] = dict(
         COMMON_DEFAULTS, num_envs=8, rollout_steps=256, minibatch_size=128, num_epochs=5, ent_coef=0.01, vf_coef=0.5,
         lr=1e-3, actor_lr=1e-3, max_grad_norm=0.5, normalize_advantages=True, depth=7, temperature=1.0,
-        dynamic_buffer=False, reduce_lr=False,
+        dynamic_buffer=False, reduce_lr=True,
     )
 
     actor_lr: float | None = None
@@ -276,13 +279,12 @@ class TreeTrainer(PPOTrainer):
         period = (steps_before // c.eval_every).astype(jnp.int32)
         due = (state.update == 1) | (period > state.last_eval)
 
-        def scored(plateau):
-            greedy = functools.partial(self.plateau_greedy, state.params[0])
-            score = jnp.mean(evaluate(state.eval_key, self.env, self.env_params, greedy, c.plateau_episodes,
-                                      episode_limit(self.env_params), self.masked))
-            return self.plateau.update(updates=jnp.zeros(()), state=plateau, value=score)[1], score
-
-        plateau, score = jax.lax.cond(due, scored, lambda plateau: (plateau, jnp.float32(jnp.nan)), state.plateau)
+        greedy = functools.partial(self.plateau_greedy, state.params[0])
+        score = jnp.mean(evaluate(state.eval_key, self.env, self.env_params, greedy, c.plateau_episodes,
+                                  episode_limit(self.env_params), self.masked, enabled=due))
+        scored = self.plateau.update(updates=jnp.zeros(()), state=state.plateau, value=score)[1]
+        plateau = jax.tree.map(lambda new, old: jnp.where(due, new, old), scored, state.plateau)
+        score = jnp.where(due, score, jnp.nan)
         state = state.replace(plateau=plateau, last_eval=jnp.where(due, period, state.last_eval))
         return state, {**metrics, "lr_scale": plateau.scale, "plateau_return": score}
 

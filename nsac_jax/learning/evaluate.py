@@ -30,28 +30,36 @@ def evaluate(
     max_steps: int,
     masked: bool = False,
     sample: Callable[[jax.Array, jax.Array, jax.Array], jax.Array] | None = None,
+    enabled: jax.Array | bool = True,
 ) -> jax.Array:
     """Undiscounted return of the first episode of ``num_episodes`` envs, each run until it ends
     (or for ``max_steps`` steps); ``masked`` hands the policy the env's action masks. With
     ``sample`` the actions are drawn from it (a key per step) instead of taken from ``greedy``;
-    the envs see the same keys either way. -> [num_episodes]."""
+    the envs see the same keys either way. The loop stops once every episode has ended, and
+    takes no step where ``enabled`` (a bool scalar) is false, which then returns zeros: under
+    ``vmap`` a batch of false flags costs no steps, where ``lax.cond`` would run both branches.
+    -> [num_episodes]."""
     reset_key, key = jax.random.split(key)
     runner = reset_runner(reset_key, env, env_params, num_episodes, masked)
+    step_keys = jax.random.split(key, max_steps)
 
     def act(step_key, obs, mask):
         if sample is None:
             return greedy(obs, mask)
         return sample(jax.random.fold_in(step_key, 1), obs, mask)
 
-    def step(carry, step_key):
-        runner, total, active = carry
-        runner, reward, _, done, *_ = env_step(step_key, env, env_params, runner, act(step_key, runner.obs, runner.mask))
-        total = total + jnp.where(active, reward, 0.0)
-        return (runner, total, active & ~done), None
+    def running(carry):
+        t, _, _, active = carry
+        return (t < max_steps) & jnp.any(active) & enabled
 
-    init = (runner, jnp.zeros(num_episodes, jnp.float32), jnp.ones(num_episodes, bool))
-    (_, total, _), _ = jax.lax.scan(step, init, jax.random.split(key, max_steps))
-    return total
+    def step(carry):
+        t, runner, total, active = carry
+        step_key = step_keys[t]
+        runner, reward, _, done, *_ = env_step(step_key, env, env_params, runner, act(step_key, runner.obs, runner.mask))
+        return t + 1, runner, total + jnp.where(active, reward, 0.0), active & ~done
+
+    init = (jnp.zeros((), jnp.int32), runner, jnp.zeros(num_episodes, jnp.float32), jnp.ones(num_episodes, bool))
+    return jax.lax.while_loop(running, step, init)[2]
 
 
 def evaluate_host_policy(key, env, env_params, act, num_episodes: int, max_steps: int, masked: bool = False):
