@@ -56,6 +56,23 @@ def test_resume_refuses_a_different_config(full_run):
     assert main(["train", "--resume", str(full_run), "--rules", "5"]) == 2
 
 
+def test_resume_refuses_a_checkpoint_of_another_state_layout_with_one_line(full_run, tmp_path, capsys, monkeypatch):
+    """A checkpoint whose state lacks a field of this version's (flax's restore raises ValueError)
+    is refused with one line naming the checkpoint, not a traceback."""
+    from nsac_jax.running import checkpoint
+
+    def missing_field(template, data):
+        raise ValueError("Missing field plateau in state dict while restoring an instance of TreeState")
+
+    copy = tmp_path / "copy"
+    shutil.copytree(full_run, copy)
+    monkeypatch.setattr(checkpoint, "restore", missing_field)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(copy)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("--resume: the checkpoint at update ") and "Missing field plateau" in err[0]
+
+
 @pytest.mark.slow  # end-to-end: the group .ci/run runs with -m slow
 def test_sigint_checkpoints_and_resume_matches_uninterrupted(tmp_path):
     long_args = [a if a != "4096" else "400000" for a in ARGS]

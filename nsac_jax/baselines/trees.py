@@ -19,8 +19,8 @@ the authors' code (``ppo_gymnax.py``) runs them, shared by both learners where t
   ``minibatch_size`` samples, but in stage k the actor's gradients are averaged over ``2^k``
   minibatches per optimizer step (gradient accumulation, ``optax.MultiSteps``), so its batch
   grows through the run; the critic steps every minibatch;
-- *separate optimizers*: the critic has its own AdamW (``lr``), each clipped to global norm
-  ``max_grad_norm``; SYMPOL's actor has Adam on the split values (``lr_split_values``) and
+- *separate optimizers*: the critic has its own AdamW (``lr``; D-SDT's Adam, as their D-SDT
+  configs set ``adamW`` false), each clipped to global norm ``max_grad_norm``; SYMPOL's actor has Adam on the split values (``lr_split_values``) and
   AdamW (``weight_decay``) on the split logits (``lr_split_logits``) and the leaves
   (``lr_leaves``);
 - *plateau schedule* (``reduce_lr``; SYMPOL only, as their tuned configs set it): the actor's
@@ -254,6 +254,11 @@ class TreeTrainer(PPOTrainer):
         """The actor's optimizer of one averaged gradient."""
         raise NotImplementedError
 
+    def critic_optimizer(self) -> optax.GradientTransformation:
+        """The critic's AdamW at ``lr`` (the authors' critic where their config sets ``adamW``, as
+        for SYMPOL), after the clipping of :meth:`optimizer`."""
+        return optax.adamw(self.config.lr, eps=self.config.adam_eps)
+
     def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
         """The policy the plateau schedule scores: the hard tree's greedy actions [N]."""
         return trees.greedy(self.hard_tree(actor_params), obs, mask)
@@ -323,7 +328,7 @@ class TreeTrainer(PPOTrainer):
         accumulate = (shape or self.phases()[0].setting).accumulate
         scale = 1.0 if state is None else state.plateau.scale
         actor = optax.chain(optax.MultiSteps(self.actor_optimizer(), accumulate), optax.scale(scale))
-        critic = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adamw(c.lr, eps=c.adam_eps))
+        critic = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), self.critic_optimizer())
         return optax.multi_transform({"actor": actor, "critic": critic},
                                      lambda params: (jax.tree.map(lambda _: "actor", params[0]),
                                                      jax.tree.map(lambda _: "critic", params[1])))
@@ -382,6 +387,10 @@ class DSDTTrainer(TreeTrainer):
     def actor_optimizer(self) -> optax.GradientTransformation:
         c = self.config
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optax.adam(c.actor_lr, eps=c.adam_eps))
+
+    def critic_optimizer(self) -> optax.GradientTransformation:
+        """Adam at ``lr``: their D-SDT configs set ``adamW`` false, which gives their critic Adam."""
+        return optax.adam(self.config.lr, eps=self.config.adam_eps)
 
     def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
         """The soft tree's greedy actions [N]: the authors' plateau scores the soft tree, not its

@@ -150,7 +150,11 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
         if found is None:
             raise UsageError(f"--resume: no valid checkpoint in {resume}/checkpoints")
         manifest, data = found
-        state, saved_metrics = checkpoint.restore(plan.gather(state), data)
+        try:
+            state, saved_metrics = checkpoint.restore(plan.gather(state), data)
+        except (ValueError, KeyError) as e:  # e.g. written by a version whose learner state had other fields
+            raise UsageError(f"--resume: the checkpoint at update {manifest['update']} in {resume} does not fit this "
+                             f"version's training state ({e}); start a new run") from e
         state = plan.put(state)
         done = int(manifest["update"])
         pieces.append(saved_metrics)
