@@ -12,7 +12,9 @@ redundant nodes, SYMPOL's count) and writes ``benchmarks/results/trees.json`` / 
 std of the return, the worst seed, the mean node count, the published figures and the difference.
 A cell that ``table1.py`` already ran with the same settings (Acrobot's row budget is 1M) is taken
 from ``table1.json`` and marked ``reused_from``; a cell already in ``trees.json`` with the same
-settings is not recomputed, so an interrupted run resumes.
+settings is not recomputed, so an interrupted run resumes. Each trained cell's tree files and
+curves go to ``benchmarks/results/trees/<env>_<algo>/`` (``policy_seed{i}.json``: ``nsac rules``,
+``nsac eval`` and ``nsac explain`` read them).
 
     .venv/bin/python benchmarks/trees.py [--envs CartPole-v1 Acrobot-v1] [--algos sympol dsdt] [--seeds 10]
 """
@@ -85,7 +87,7 @@ def main(argv=None) -> int:
                 print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
                 record = run_cell(algo, config, args.seeds, args.episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
-                                  checkpoints=store.checkpoint_dir(key, settings))
+                                  out=RESULTS / "trees" / f"{env_id}_{algo}", checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'])}, {np.mean(record['nodes_per_seed']):.1f} nodes",
                   flush=True)

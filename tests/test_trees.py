@@ -17,7 +17,8 @@ from nsac_jax import cli
 from nsac_jax.baselines import trees as tree_learners
 from nsac_jax.core import trees
 from nsac_jax.learning.evaluate import evaluate
-from nsac_jax.policies.tree_policy import TreePolicy
+from nsac_jax.policies.policy import PolicyFormatError
+from nsac_jax.policies.tree_policy import TreePolicy, space_bounds
 
 DEPTH, D, A = 3, 4, 3
 
@@ -198,6 +199,34 @@ def test_node_count_prunes_unreachable_and_redundant_nodes(feature, threshold, l
     assert c["nodes"] == nodes and c["parameters"] == nodes and c["internal"] + c["leaves"] == nodes
 
 
+@pytest.mark.parametrize("threshold,nodes", [
+    (5.0, 1),  # every x0 in [-1, 1] is <= 5: only the left leaf is reachable
+    (-1.0, 3),  # x0 = -1 goes left, the rest right: both sides reachable
+    (-1.5, 1),  # no x0 in [-1, 1] is <= -1.5: only the right leaf
+    (1.0, 1),  # every x0 <= 1
+])
+def test_pruning_keeps_only_what_the_observation_space_reaches(threshold, nodes):
+    """SYMPOL prunes splits outside the observation space: a split whose threshold leaves no
+    state of ``feature_bounds`` on one side is dropped."""
+    policy = TreePolicy("CartPole-v1", ["x0", "x1"], ["a0", "a1"], [0], [threshold], np.eye(2),
+                        feature_bounds=[(-1.0, 1.0), (None, None)])
+    assert policy.complexity()["nodes"] == nodes
+    assert TreePolicy("CartPole-v1", ["x0", "x1"], ["a0", "a1"], [0], [threshold], np.eye(2)).complexity()["nodes"] == 3
+    grid = np.stack([np.linspace(-1, 1, 101), np.zeros(101)], axis=1)
+    kept = policy.pruned()
+    assert len({policy.act(x) for x in grid}) == (2 if nodes == 3 else 1) and (nodes == 3) == hasattr(kept, "left")
+
+
+def test_feature_bounds_round_trip_and_bad_bounds_are_refused():
+    doc = TreePolicy("CartPole-v1", ["x0", "x1"], ["a0", "a1"], [0], [0.5], np.eye(2),
+                     feature_bounds=[(-1.0, 1.0), (None, 2.0)]).to_dict()
+    assert doc["feature_bounds"] == [[-1.0, 1.0], [None, 2.0]]
+    assert TreePolicy.from_dict(json.loads(json.dumps(doc))).to_dict() == doc
+    for bad in ([[1.0, -1.0], [None, None]], [[-1.0, 1.0]], [[-1.0, "a"], [None, None]]):
+        with pytest.raises(PolicyFormatError, match="feature_bounds"):
+            TreePolicy.from_dict({**doc, "feature_bounds": bad})
+
+
 def test_pruning_keeps_the_greedy_policy():
     policy = hand_tree([0, 0, 0], [0.0, 1.0, -1.0], [0, 1, 1, 0])
     # x0 <= 0 -> left: x0 <= 1 always -> a0; x0 > 0 -> right: x0 <= -1 never -> a0 -> one leaf a0
@@ -224,6 +253,9 @@ def test_learner_improves_on_cartpole_and_its_tree_file_works_in_every_command(a
     path = out / "policy_seed0.json"
     doc = json.loads(path.read_text())
     assert doc["format"] == "nsac-tree/1" and doc["depth"] == json.loads((out / "config.json").read_text())["depth"]
+    cartpole, cartpole_params = envs.make("CartPole-v1")
+    assert doc["feature_bounds"] == [list(b) for b in space_bounds(cartpole.observation_space(cartpole_params))]
+    assert doc["feature_bounds"][0] == [-4.800000190734863, 4.800000190734863] and doc["feature_bounds"][1] == [None, None]
     policy = TreePolicy.load(path)
     assert TreePolicy.from_dict(json.loads(policy.to_json())).to_dict() == policy.to_dict()  # round trip
     capsys.readouterr()

@@ -345,9 +345,10 @@ class TreeTrainer(PPOTrainer):
 
     def policy_json(self, state) -> dict:
         """The ``nsac-tree/1`` file of one seed's hard tree."""
-        from nsac_jax.policies.tree_policy import TreePolicy
+        from nsac_jax.policies.tree_policy import TreePolicy, space_bounds
 
-        return TreePolicy.from_tree(self.hard_tree(state.params[0]), self.spec).to_dict()
+        bounds = space_bounds(self.env.observation_space(self.env_params))
+        return TreePolicy.from_tree(self.hard_tree(state.params[0]), self.spec, bounds).to_dict()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,16 +7,19 @@ its ``nsac-tree/1`` file, text, explanations, node counting and a standard-libra
     {"format": "nsac-tree/1", "env": "CartPole-v1",
      "feature_names": [...], "action_names": [...], "depth": 7,
      "feature": [I ints], "threshold": [I floats], "leaf_logits": [[A floats], ... L rows],
+     "feature_bounds": [[low or null, high or null], ... d rows],
      "producer": "nsac_jax 0.1.0"}
 
 with ``I = 2^depth - 1`` and ``L = 2^depth``. At internal node ``i`` a state goes left when
 ``float32(x[feature[i]]) <= threshold[i]`` (float32), else right; the logits are the reached
 leaf's; the greedy action is their arg-max (lowest index on ties), the stochastic policy their
 softmax. Thresholds and logits are float32 values, written as the shortest decimals that read
-back as them.
+back as them. ``feature_bounds`` (optional; the learners write it) is each feature's closed range
+in the env's observation space, ``null`` where a side is unbounded.
 
 **Size.** :meth:`TreePolicy.pruned` removes what cannot matter to the greedy policy: a branch
-no state reaches (its path bounds a feature from both sides with no room left) and a split whose
+no state reaches (its path, within the ``feature_bounds``, bounds a feature from both sides with
+no room left, as SYMPOL prunes splits outside the observation space) and a split whose
 two sides are leaves of the same action (bottom-up, so whole redundant subtrees fold). ``nodes``
 is SYMPOL's count, internal plus leaf nodes of the pruned tree; ``parameters`` counts, as for the
 rule policies, one per split threshold plus one per leaf.
@@ -61,6 +64,19 @@ class Split:
     right: Leaf | Split
 
 
+def space_bounds(space) -> list[tuple[float | None, float | None]] | None:
+    """Each feature's closed range in a gymnax ``Box`` observation space (None for a side at or
+    beyond 1e30, e.g. gymnax's float32-max velocity bounds); None for a space without ``low`` and
+    ``high``."""
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is None or high is None:
+        return None
+    shape = space.shape
+    low, high = (np.broadcast_to(np.asarray(v, np.float64), shape).reshape(-1) for v in (low, high))
+    side = lambda v: float(v) if np.isfinite(v) and abs(v) < 1e30 else None  # noqa: E731
+    return [(side(lo), side(hi)) for lo, hi in zip(low, high)]
+
+
 def count_nodes(node: Leaf | Split) -> tuple[int, int]:
     """(internal nodes, leaves) of a pruned tree."""
     if isinstance(node, Leaf):
@@ -75,8 +91,10 @@ class TreePolicy:
     ``leaf_logits [L, A]`` (float32), with the env's feature and action names."""
 
     def __init__(self, env: str, feature_names: Sequence[str], action_names: Sequence[str], feature, threshold,
-                 leaf_logits):
+                 leaf_logits, feature_bounds: Sequence[tuple[float | None, float | None]] | None = None):
         self.env = env
+        self.feature_bounds = None if feature_bounds is None else tuple(
+            (None if lo is None else float(lo), None if hi is None else float(hi)) for lo, hi in feature_bounds)
         self.feature_names = tuple(feature_names)
         self.action_names = tuple(action_names)
         self.feature = np.asarray(feature, np.int64)
@@ -85,10 +103,11 @@ class TreePolicy:
         self.depth = depth_of(self.feature.shape[0])
 
     @classmethod
-    def from_tree(cls, tree, spec) -> TreePolicy:
-        """From a ``core.trees.HardTree`` (one seed's arrays) and the env's ``EnvSpec``."""
+    def from_tree(cls, tree, spec, feature_bounds=None) -> TreePolicy:
+        """From a ``core.trees.HardTree`` (one seed's arrays), the env's ``EnvSpec`` and its
+        observation ranges (:func:`space_bounds`)."""
         return cls(spec.id, spec.feature_names, spec.action_names, np.asarray(tree.feature),
-                   np.asarray(tree.threshold), np.asarray(tree.leaf_logits))
+                   np.asarray(tree.threshold), np.asarray(tree.leaf_logits), feature_bounds)
 
     # -- acting -------------------------------------------------------------------------
 
@@ -184,7 +203,13 @@ class TreePolicy:
                 return left
             return Split(f, t, left, right)
 
-        return build(0, {}, {})
+        low, high = {}, {}
+        for f, (lo, hi) in enumerate(self.feature_bounds or ()):
+            if lo is not None:  # x[f] >= lo: the open lower end just below it
+                low[f] = float(np.nextafter(np.float32(lo), np.float32(-np.inf)))
+            if hi is not None:
+                high[f] = hi
+        return build(0, low, high)
 
     def complexity(self) -> dict[str, int]:
         """``nodes`` (internal + leaves after pruning, SYMPOL's count), ``internal``, ``leaves``,
@@ -233,6 +258,7 @@ class TreePolicy:
                 "feature": [int(f) for f in self.feature],
                 "threshold": [float(format_number(t)) for t in self.threshold],
                 "leaf_logits": [[float(format_number(v)) for v in row] for row in self.leaf_logits],
+                **({} if self.feature_bounds is None else {"feature_bounds": [list(b) for b in self.feature_bounds]}),
                 "producer": producer()}
 
     def to_json(self) -> str:
@@ -263,7 +289,12 @@ class TreePolicy:
         _expect(isinstance(leaves, list) and len(leaves) == internal + 1
                 and all(isinstance(r, list) and len(r) == len(actions) and all(_finite(v) for v in r) for r in leaves),
                 f"leaf_logits: expected {internal + 1} rows of {len(actions)} finite numbers")
-        return cls(str(data["env"]), names, actions, feature, threshold, leaves)
+        bounds = data.get("feature_bounds")
+        _expect(bounds is None or (isinstance(bounds, list) and len(bounds) == len(names) and all(
+            isinstance(b, list) and len(b) == 2 and all(v is None or _finite(v) for v in b)
+            and (None in b or b[0] <= b[1]) for b in bounds)),
+            f"feature_bounds: expected {len(names)} [low, high] pairs of finite numbers or null, low <= high")
+        return cls(str(data["env"]), names, actions, feature, threshold, leaves, bounds)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> TreePolicy:
