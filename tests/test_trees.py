@@ -302,6 +302,7 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
     d = tree_learners.DSDTConfig(env="Acrobot-v1")
     assert (d.depth, d.dynamic_buffer, d.dynamic_batch, d.reduce_lr) == (6, False, True, False)
     assert tree_learners.DSDTConfig(env="Blackjack-v1").reduce_lr  # an env they did not tune: their argument default
+    assert tree_learners.make_dsdt_trainer(d).critic.activation == "relu"  # the authors' critic
     with pytest.raises(ValueError, match=r"depth: expected an integer in \[1, 12\]"):
         tree_learners.SympolConfig(depth=0)
     with pytest.raises(ValueError, match="normalize_obs"):

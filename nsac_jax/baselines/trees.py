@@ -37,7 +37,8 @@ Per-env hyperparameters are the authors' tuned ones (``configs.py`` of their rep
 | others (their argument defaults) | 8 | 32 | 5 | 0.99 | 0.95 | 0.01 | 0.5 | 1e-3 / 1e-3 / 1e-3 | 1e-3 |
 
 Everywhere: clip range 0.1, minibatch 64, no advantage normalisation on the three tuned envs
-(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256, 1M steps. Their
+(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256 with ReLU (theirs;
+our orthogonal initialisation, theirs flax's default), 1M steps. Their
 tuned configs also switch on stochastic weight averaging (``optax_swag``); that transformation
 only gathers iterate statistics in the optimizer state and passes the updates through, and
 their evaluation reads the parameters, so it does not change the tree and is not run here.
@@ -78,6 +79,7 @@ from nsac_jax.baselines.ppo import PPOConfig, PPOState, PPOTrainer, RolloutShape
 from nsac_jax.core import trees
 from nsac_jax.core.rules import masked_logits
 from nsac_jax.learning.evaluate import episode_limit, evaluate
+from nsac_jax.learning.networks import MLP
 from nsac_jax.learning.protocol import Phase, build_learner, train_function
 from nsac_jax.util.configfields import check_bool, check_float, check_int
 
@@ -249,6 +251,11 @@ class TreeTrainer(PPOTrainer):
 
     def hard_tree(self, actor_params) -> trees.HardTree:
         raise NotImplementedError
+
+    @property
+    def critic(self) -> MLP:
+        """The value network, ReLU as the authors' critic (``mlp.py``): obs [N, d] -> [N]."""
+        return MLP(self.config.hidden, activation="relu")
 
     def actor_optimizer(self) -> optax.GradientTransformation:
         """The actor's optimizer of one averaged gradient."""
