@@ -326,17 +326,19 @@ def authors_loop(total, envs, steps, dynamic_buffer, dynamic_batch, stages=8):
 
 @pytest.mark.parametrize("config", [
     tree_learners.SympolConfig(env="CartPole-v1"),  # the growing buffer and batch
-    tree_learners.DSDTConfig(env="CartPole-v1"),  # static rollouts, the growing batch
-    tree_learners.DSDTConfig(env="Acrobot-v1", total_steps=300_000, dynamic_batch=False),  # one shape: one phase
+    tree_learners.DSDTConfig(env="CartPole-v1"),  # static rollouts (one phase), the growing batch
+    tree_learners.DSDTConfig(env="Acrobot-v1", total_steps=300_000, dynamic_batch=False),
 ])
 def test_phases_follow_the_authors_buffer_and_batch_schedule(config):
     trainer = tree_learners.make_sympol_trainer(config) if isinstance(config, tree_learners.SympolConfig) else \
         tree_learners.make_dsdt_trainer(config)
     phases = trainer.phases()
-    updates = [(p.setting.rollout_steps, p.setting.accumulate) for p in phases for _ in range(p.updates)]
+    rollouts = [p.setting.rollout_steps for p in phases for _ in range(p.updates)]
+    done = np.cumsum([0] + [config.num_envs * r for r in rollouts])[:-1]
+    updates = [(r, int(config.accumulation(g))) for r, g in zip(rollouts, done)]
     assert updates == authors_loop(config.total_steps, config.num_envs, config.rollout_steps, config.dynamic_buffer,
                                    config.dynamic_batch)
-    assert len(phases) == len(set(updates))  # stages of one shape are one phase (one compilation)
+    assert len(phases) == len(set(rollouts))  # one phase (one compilation) per rollout length
     starts = np.cumsum([0] + [p.updates for p in phases])[:-1]
     assert [p.setting.first_update for p in phases] == list(starts)
     assert [p.setting.first_env_steps for p in phases] == [config.num_envs * sum(r for r, _ in updates[:s])

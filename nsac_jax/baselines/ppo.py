@@ -125,13 +125,11 @@ class PPOState:
 
 
 class RolloutShape(NamedTuple):
-    """The static shape of a PPO update: ``rollout_steps`` per env, ``minibatches`` per epoch, the
-    actor's gradients averaged over ``accumulate`` minibatches per optimizer step, and where the
-    phase starts (``first_update``, ``first_env_steps``) for the ``env_steps`` metric."""
+    """The static shape of a PPO update: ``rollout_steps`` per env, ``minibatches`` per epoch, and
+    where the phase starts (``first_update``, ``first_env_steps``) for the ``env_steps`` metric."""
 
     rollout_steps: int
     minibatches: int
-    accumulate: int = 1
     first_update: int = 0
     first_env_steps: int = 0
 

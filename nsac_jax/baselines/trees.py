@@ -134,15 +134,29 @@ class TreeConfig(PPOConfig):
         ``dynamic_buffer``, else ``rollout_steps``."""
         return self.rollout_steps * (2**stage if self.dynamic_buffer else 1)
 
+    def unclamped_stage(self, done):
+        """``ceil((g + 1) K / (T + 1)) - 1`` for ``g = done`` env steps (``K = buffer_stages``), the
+        authors' stage before it is capped at ``K - 1``; integer arithmetic, so ``done`` may be a
+        Python int or a traced int32."""
+        return -((-(done + 1) * self.buffer_stages) // (self.total_steps + 1)) - 1
+
+    def accumulation(self, done: jax.Array) -> jax.Array:
+        """Minibatches whose actor gradients one actor step averages, for an update starting after
+        ``done`` env steps (int32): ``2^stage`` with ``dynamic_batch``, else 1."""
+        if not self.dynamic_batch:
+            return jnp.ones((), jnp.int32)
+        stage = jnp.minimum(self.buffer_stages - 1, self.unclamped_stage(jnp.asarray(done, jnp.int32)))
+        return jnp.left_shift(jnp.int32(1), stage)
+
     @property
     def stage_updates(self) -> tuple[int, ...]:
         """Updates per buffer stage, from the authors' loop: with ``g`` env steps done, the
-        stage is ``ceil((g + 1) K / (T + 1)) - 1`` (``K = buffer_stages``) and the update adds
+        update is in stage ``min(K - 1, unclamped_stage(g))`` and adds
         ``E * stage_rollout_steps(stage)`` steps; unlike their loop, an update that would go past
         ``total_steps`` is not made."""
         counts, done, k = [0] * self.buffer_stages, 0, self.buffer_stages
         while True:
-            stage = min(k - 1, math.ceil((done + 1) * k / (self.total_steps + 1)) - 1)
+            stage = min(k - 1, self.unclamped_stage(done))
             size = self.num_envs * self.stage_rollout_steps(stage)
             if done + size > self.total_steps:
                 return tuple(counts)
@@ -282,9 +296,13 @@ class TreeTrainer(PPOTrainer):
         return TreeState(**fields, plateau=self.plateau.init(jnp.zeros(())), last_eval=jnp.zeros((), jnp.int32),
                          eval_key=eval_key)
 
+    def steps_before(self, state: TreeState, shape: RolloutShape) -> jax.Array:
+        """Env steps done before the update ``state`` is at, within a phase of ``shape`` (int32)."""
+        return shape.first_env_steps + (state.update - shape.first_update) * self.config.num_envs * shape.rollout_steps
+
     def update(self, state: TreeState, shape: RolloutShape | None = None):
         c, shape = self.config, shape or self.shape
-        steps_before = shape.first_env_steps + (state.update - shape.first_update) * c.num_envs * shape.rollout_steps
+        steps_before = self.steps_before(state, shape)
         state, metrics = super().update(state, shape)
         if not c.reduce_lr:
             return state, {**metrics, "lr_scale": state.plateau.scale}
@@ -301,19 +319,18 @@ class TreeTrainer(PPOTrainer):
         return state, {**metrics, "lr_scale": plateau.scale, "plateau_return": score}
 
     def phases(self) -> tuple[Phase, ...]:
-        """One phase per buffer stage with updates (stages of equal shape merged): rollouts of
-        ``stage_rollout_steps(k)`` per env and, with ``dynamic_batch``, the actor's gradients
-        averaged over ``2^k`` minibatches (module docstring)."""
+        """One phase per buffer stage with updates, of rollouts of ``stage_rollout_steps(k)`` per
+        env; stages of one rollout length are one phase (one compilation: the batch's growth,
+        :meth:`TreeConfig.accumulation`, is computed inside the update)."""
         c, out, first_update, first_steps = self.config, [], 0, 0
         for stage, updates in enumerate(c.stage_updates):
             if updates == 0:
                 continue
-            steps, accumulate = c.stage_rollout_steps(stage), 2**stage if c.dynamic_batch else 1
-            if out and (out[-1].setting.rollout_steps, out[-1].setting.accumulate) == (steps, accumulate):
+            steps = c.stage_rollout_steps(stage)
+            if out and out[-1].setting.rollout_steps == steps:
                 out[-1] = out[-1]._replace(updates=out[-1].updates + updates)
             else:
-                shape = RolloutShape(steps, (c.num_envs * steps) // self.minibatch_base, accumulate, first_update,
-                                     first_steps)
+                shape = RolloutShape(steps, (c.num_envs * steps) // self.minibatch_base, first_update, first_steps)
                 out.append(Phase(updates, c.num_envs * steps, shape))
             first_update += updates
             first_steps += updates * c.num_envs * steps
@@ -328,13 +345,16 @@ class TreeTrainer(PPOTrainer):
         return size
 
     def optimizer(self, shape: RolloutShape | None = None, state: TreeState | None = None):
-        """The actor's optimizer on gradients averaged over ``shape.accumulate`` minibatches, its
-        steps times the plateau scale of ``state`` (1 at init), and the critic's clipped AdamW
-        (``lr``) stepping every minibatch, each on its own network."""
+        """The actor's optimizer on gradients averaged over the update's
+        :meth:`TreeConfig.accumulation` minibatches, its steps times the plateau scale of
+        ``state``, and the critic's optimizer (:meth:`critic_optimizer`) stepping every
+        minibatch, each on its own network. ``state`` None (init) builds the same structure."""
         c = self.config
-        accumulate = (shape or self.phases()[0].setting).accumulate
-        scale = 1.0 if state is None else state.plateau.scale
-        actor = optax.chain(optax.MultiSteps(self.actor_optimizer(), accumulate), optax.scale(scale))
+        if state is None:
+            accumulate, scale = jnp.ones((), jnp.int32), 1.0
+        else:
+            accumulate, scale = c.accumulation(self.steps_before(state, shape or self.shape)), state.plateau.scale
+        actor = optax.chain(optax.MultiSteps(self.actor_optimizer(), lambda _: accumulate), optax.scale(scale))
         critic = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), self.critic_optimizer())
         return optax.multi_transform({"actor": actor, "critic": critic},
                                      lambda params: (jax.tree.map(lambda _: "actor", params[0]),
