@@ -63,6 +63,18 @@ def np_gradtree(params, obs, frozen=None):
     return out
 
 
+def assert_gradient_matches(grads, params, loss, eps=1e-5):
+    """Every entry of ``grads`` against central differences of the float64 reference ``loss(params)``."""
+    for name in params:
+        for index in np.ndindex(*params[name].shape):
+            up = {k: np.asarray(v, np.float64).copy() for k, v in params.items()}
+            down = {k: v.copy() for k, v in up.items()}
+            up[name][index] += eps
+            down[name][index] -= eps
+            numeric = (loss(up) - loss(down)) / (2 * eps)
+            assert abs(float(grads[name][index]) - numeric) < 1e-3 * max(1.0, abs(numeric)), (name, index)
+
+
 def random_gradtree(seed=0):
     params = trees.init_gradtree(jax.random.key(seed), DEPTH, D, A, scale=1.0)
     return jax.tree.map(lambda p: np.asarray(p, np.float32), params)
@@ -85,16 +97,7 @@ def test_gradtree_forward_and_straight_through_gradient_match_numpy():
     def loss(p):
         return jnp.sum(trees.gradtree_logits(p, jnp.asarray(obs)) * weights)
 
-    grads = jax.grad(loss)(params)
-    eps = 1e-5
-    for name in ("split_logits", "split_values", "leaf_logits"):
-        for index in np.ndindex(*params[name].shape):
-            up = {k: np.asarray(v, np.float64).copy() for k, v in params.items()}
-            down = {k: v.copy() for k, v in up.items()}
-            up[name][index] += eps
-            down[name][index] -= eps
-            numeric = ((np_gradtree(up, obs, params) - np_gradtree(down, obs, params)) * weights).sum() / (2 * eps)
-            assert abs(float(grads[name][index]) - numeric) < 1e-3 * max(1.0, abs(numeric)), (name, index)
+    assert_gradient_matches(jax.grad(loss)(params), params, lambda p: (np_gradtree(p, obs, params) * weights).sum())
 
 
 def np_soft_tree(params, obs, temperature):
@@ -129,16 +132,7 @@ def test_soft_tree_forward_and_gradient_match_numpy(temperature):
     assert (beta >= 0).all() and np.allclose(beta.sum(-1), 1.0, atol=1e-6) and (beta == 0).any()  # sparse
     weights = np.random.default_rng(2).normal(size=(16, A))
     grads = jax.grad(lambda p: jnp.sum(trees.soft_tree_logits(p, jnp.asarray(obs), temperature) * weights))(params)
-    eps = 1e-5
-    for name in ("weights", "bias", "leaf_logits"):
-        for index in np.ndindex(*params[name].shape):
-            up = {k: np.asarray(v, np.float64).copy() for k, v in params.items()}
-            down = {k: v.copy() for k, v in up.items()}
-            up[name][index] += eps
-            down[name][index] -= eps
-            numeric = ((np_soft_tree(up, obs, temperature) - np_soft_tree(down, obs, temperature)) * weights).sum()
-            numeric /= 2 * eps
-            assert abs(float(grads[name][index]) - numeric) < 1e-3 * max(1.0, abs(numeric)), (name, index)
+    assert_gradient_matches(grads, params, lambda p: (np_soft_tree(p, obs, temperature) * weights).sum())
 
 
 def test_discretised_soft_tree_equals_its_hard_evaluation():

@@ -161,6 +161,10 @@ class PPOTrainer(BaselineTrainer):
     def phases(self) -> tuple[Phase, ...]:
         return (Phase(self.config.num_updates, self.config.steps_per_update, self.shape),)
 
+    def steps_before(self, state: PPOState, shape: RolloutShape) -> jax.Array:
+        """Env steps per seed done before the update ``state`` is at, within a phase of ``shape``."""
+        return shape.first_env_steps + (state.update - shape.first_update) * self.config.num_envs * shape.rollout_steps
+
     def optimizer(self, shape: RolloutShape | None = None, state=None) -> optax.GradientTransformation:
         """One optimizer over (actor, critic) params: Adam on the summed loss, clipped. ``state``
         (None at init) is the state it will update from, for learners whose steps depend on it."""
@@ -226,7 +230,7 @@ class PPOTrainer(BaselineTrainer):
         params, opt_state, loss = fit_minibatches(fit_key, state.params, state.opt_state, optimizer, self.loss(clip),
                                                   data, c.num_epochs, shape.minibatches)
         metrics = {
-            "env_steps": shape.first_env_steps + (state.update - shape.first_update + 1) * n,
+            "env_steps": self.steps_before(state, shape) + n,
             "return_mean": recent_return(runner),
             "loss": loss,
             "entropy": jnp.mean(policy_entropy(traj.log_probs, traj.mask)),

@@ -296,10 +296,6 @@ class TreeTrainer(PPOTrainer):
         return TreeState(**fields, plateau=self.plateau.init(jnp.zeros(())), last_eval=jnp.zeros((), jnp.int32),
                          eval_key=eval_key)
 
-    def steps_before(self, state: TreeState, shape: RolloutShape) -> jax.Array:
-        """Env steps done before the update ``state`` is at, within a phase of ``shape`` (int32)."""
-        return shape.first_env_steps + (state.update - shape.first_update) * self.config.num_envs * shape.rollout_steps
-
     def update(self, state: TreeState, shape: RolloutShape | None = None):
         c, shape = self.config, shape or self.shape
         steps_before = self.steps_before(state, shape)
@@ -423,8 +419,7 @@ class DSDTTrainer(TreeTrainer):
     def plateau_greedy(self, actor_params, obs: jax.Array, mask: jax.Array | None) -> jax.Array:
         """The soft tree's greedy actions [N]: the authors' plateau scores the soft tree, not its
         discretisation."""
-        logits = trees.soft_tree_logits(actor_params, obs, self.config.temperature)
-        return jnp.argmax(masked_logits(logits, mask), axis=-1).astype(jnp.int32)
+        return jnp.argmax(self.log_probs(actor_params, obs, mask), axis=-1).astype(jnp.int32)
 
 
 def _gradtree_labels(params):
