@@ -63,29 +63,32 @@ def surrogate_steps_per_second(env_id: str, num_envs: int = 1024, steps: int = 5
     return num_envs * steps / (time.perf_counter() - start)
 
 
+def surrogate_year(env, params, policy, key: jax.Array) -> jax.Array:
+    """Return of one episode (a simulated year by default) of the surrogate ``env`` under ``policy``
+    (``obs [D] -> action``), the weather noise drawn from ``key``; traceable (jit/vmap it). -> ()"""
+    obs, state = env.reset(key, params)
+
+    def body(carry, k):
+        obs, state, total = carry
+        obs, state, r, _, _ = env.step_env(k, state, policy(obs), params)
+        return (obs, state, total + r), None
+
+    keys = jax.random.split(key, params.max_steps_in_episode)
+    return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), keys)[0][2]
+
+
 def yearly_returns(env_id: str, key: jax.Array) -> dict[str, object]:
     """Yearly return of each constant action and of :func:`envs.hvac.rule_based_controller` in a surrogate."""
     env, params = envs.make(env_id)
     names = envs.spec(env_id).feature_names
-
-    def episode(policy):
-        obs, state = env.reset(key, params)
-
-        def body(carry, k):
-            obs, state, total = carry
-            obs, state, r, _, _ = env.step_env(k, state, policy(obs), params)
-            return (obs, state, total + r), None
-
-        keys = jax.random.split(key, params.max_steps_in_episode)
-        return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), keys)[0][2]
-
-    constants = jax.jit(jax.vmap(lambda a: episode(lambda obs: a)))(jnp.arange(10))
-    rbc = jax.jit(lambda: episode(lambda obs: hvac.rule_based_controller(obs, names)))()
+    constants = jax.jit(jax.vmap(lambda a: surrogate_year(env, params, lambda obs: a, key)))(jnp.arange(10))
+    rbc = jax.jit(lambda: surrogate_year(env, params, lambda obs: hvac.rule_based_controller(obs, names), key))()
     return {"constant": np.asarray(constants).round(1).tolist(), "rule_based": float(rbc)}
 
 
-def real_rule_based_return() -> tuple[float, float]:
-    """(yearly return, steps/s) of :func:`envs.hvac.rule_based_controller` in real Sinergym via the bridge."""
+def real_year(policy) -> tuple[float, float]:
+    """(yearly return, steps/s) of ``policy`` (``obs [D], feature names -> action``, traceable) in real
+    Sinergym (``REAL_ID``) via the bridge: one simulated year in one EnergyPlus worker."""
     env, params = envs.make(f"sinergym:{REAL_ID}")
     names = envs.spec(f"sinergym:{REAL_ID}").feature_names
 
@@ -95,7 +98,7 @@ def real_rule_based_return() -> tuple[float, float]:
 
         def body(carry, k):
             obs, state, total = carry
-            obs, state, r, _, _, _ = env.step(k, state, hvac.rule_based_controller(obs, names))
+            obs, state, r, _, _, _ = env.step(k, state, policy(obs, names))
             return (obs, state, total + r), None
 
         keys = jax.random.split(key, params.max_steps_in_episode)
@@ -106,6 +109,11 @@ def real_rule_based_return() -> tuple[float, float]:
     speed = params.max_steps_in_episode / (time.perf_counter() - start)
     env.close()
     return total, speed
+
+
+def real_rule_based_return() -> tuple[float, float]:
+    """(yearly return, steps/s) of :func:`envs.hvac.rule_based_controller` in real Sinergym via the bridge."""
+    return real_year(hvac.rule_based_controller)
 
 
 def trained_policy_returns(env_id: str, algo: str, seeds: int = 2, years: float = 20.0) -> dict:

@@ -316,8 +316,12 @@ def main(argv=None) -> int:
                 print(f"[{key}] measured", flush=True)
     for env_id in [] if args.report_only or args.diagnose or args.controllers else args.envs:
         episodes = HVAC_EPISODES if env_id.startswith("HVAC") else args.episodes
-        config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id],
-                             **variant_overrides(args.variant, env_id))
+        try:
+            config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id],
+                                 **variant_overrides(args.variant, env_id))
+        except ValueError as e:  # e.g. a variant's init_policy path, relative to the repository root
+            print(f"robustness.py: variant {args.variant!r} on {env_id}: {e}", file=sys.stderr)
+            return 2
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
         for base in args.batches:
             key = f"{label}|{env_id}|{base}"
