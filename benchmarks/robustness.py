@@ -314,14 +314,16 @@ def main(argv=None) -> int:
             if env_id.startswith("HVAC") and not store.get(key, settings):
                 store.put(key, settings, controller_returns(env_id, base, HVAC_EPISODES))
                 print(f"[{key}] measured", flush=True)
+    configs = {}
     for env_id in [] if args.report_only or args.diagnose or args.controllers else args.envs:
-        episodes = HVAC_EPISODES if env_id.startswith("HVAC") else args.episodes
-        try:
-            config = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id],
-                                 **variant_overrides(args.variant, env_id))
+        try:  # every env's config before any training: a bad one stops the run before hours are spent
+            configs[env_id] = make_config("nsac", env_id, args.total_steps or BUDGETS[env_id],
+                                          **variant_overrides(args.variant, env_id))
         except ValueError as e:  # e.g. a variant's init_policy path, relative to the repository root
             print(f"robustness.py: variant {args.variant!r} on {env_id}: {e}", file=sys.stderr)
             return 2
+    for env_id, config in configs.items():
+        episodes = HVAC_EPISODES if env_id.startswith("HVAC") else args.episodes
         label = args.variant + (f"@{args.total_steps}" if args.total_steps else "")
         for base in args.batches:
             key = f"{label}|{env_id}|{base}"

@@ -290,3 +290,24 @@ def test_table1_reports_the_real_energyplus_runs_beside_the_controllers(tmp_path
     assert anchored.startswith("| NSAC | the imitated RBC") and "| -5,000.0 ± 0.0 | -5,000.0 | 3 / 3 |" in anchored
     assert "| -5,000.0 |" in rbc and rbc.startswith("| rule-based") and "| -7,000.0 |" in constant
     assert table1.real_energyplus_lines(tmp_path / "nothing") == []
+
+
+def test_robustness_refuses_a_variant_that_does_not_validate_before_training(tmp_path, monkeypatch, capsys):
+    """robustness.py with a variant whose init_policy (a path relative to the repository root) does
+    not exist from the working folder: exit 2 with one line naming the variant and env, nothing
+    trained or written."""
+    from pathlib import Path
+
+    benchmarks = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(benchmarks))  # the script imports bench_common as a top-level module
+    import robustness
+
+    store = benchmarks / "results" / "robustness.json"
+    before = store.read_bytes() if store.exists() else None
+    monkeypatch.chdir(tmp_path)
+    code = robustness.main(["--envs", "HVAC-1Zone-v0", "HVAC-5Zone-v0", "--batches", "0", "--variant", "rbc_start",
+                            "--total-steps", "1024"])
+    assert code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "variant 'rbc_start' on HVAC-1Zone-v0: init_policy" in lines[0]
+    assert (store.read_bytes() if store.exists() else None) == before
