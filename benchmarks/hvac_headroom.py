@@ -33,6 +33,7 @@ already there with the same settings and code is not rerun) and ``hvac_headroom.
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ import numpy as np
 import envs
 from benchmarks.bench_common import RESULTS, OneLineParser, Store, add_any_code_flag
 from benchmarks.hvac import real_year, surrogate_year
-from envs import hvac
+from envs import hvac, sinergym_setup
 from nsac_jax.util.files import write_text_atomic
 
 ENVS = ("HVAC-1Zone-v0", "HVAC-5Zone-v0")
@@ -76,31 +77,32 @@ def table_controller(table: jax.Array, names: tuple[str, ...], feature: str | No
     return act
 
 
-def table_scorer(env_id: str, feature: str | None, edges: tuple[float, ...], mean: bool = True):
-    """``score(tables int [N, 12, B], keys [K]) -> [N]``: each table's mean yearly return over the keys
-    in the surrogate ``env_id`` (jitted, vmapped over tables and keys); ``mean=False``: the returns
-    themselves, ``[N, K]``."""
+def table_returns(env_id: str, feature: str | None, edges: tuple[float, ...]):
+    """``returns(tables int [N, 12, B], keys [K]) -> [N, K]``: each table's yearly return for each key
+    in the surrogate ``env_id`` (jitted, vmapped over tables and keys)."""
     env, params = envs.make(env_id)
     names = envs.spec(env_id).feature_names
 
     def one(table, key):
         return surrogate_year(env, params, table_controller(table, names, feature, edges), key)
 
-    def per_key(t, keys):
-        returns = jax.vmap(lambda k: one(t, k))(keys)
-        return returns.mean() if mean else returns
-
-    return jax.jit(jax.vmap(per_key, in_axes=(0, None)))
+    return jax.jit(jax.vmap(lambda t, keys: jax.vmap(lambda k: one(t, k))(keys), in_axes=(0, None)))
 
 
-def coordinate_ascent(score, start: np.ndarray, keys: jax.Array, sweeps: int) -> tuple[np.ndarray, float, list[int]]:
-    """Coordinate ascent from ``start`` (int ``[12, B]``): each cell in turn takes the action of the
-    highest ``score`` over ``keys`` (all ``NUM_ACTIONS`` tried in one call, the rest fixed) where that
-    is strictly above the cell's current action's score in the same call (a tie keeps the current
-    action); stops after ``sweeps`` sweeps or one without a change.
-    -> (table, its score, cells changed per sweep)."""
+class Ascent(NamedTuple):
+    table: np.ndarray  # int [12, B], the found table
+    score: float  # its score
+    start_score: float  # the start table's score
+    changes: list[int]  # cells changed per sweep
+
+
+def coordinate_ascent(score, start: np.ndarray, keys: jax.Array, sweeps: int) -> Ascent:
+    """Coordinate ascent from ``start`` (int ``[12, B]``) on ``score(tables [N, 12, B], keys) -> [N]``:
+    each cell in turn takes the action of the highest score (all ``NUM_ACTIONS`` tried in one call,
+    the rest fixed) where that is strictly above the cell's current action's score in the same call
+    (a tie keeps the current action); stops after ``sweeps`` sweeps or one without a change."""
     table = start.copy()
-    best, changes = -np.inf, []
+    best, start_score, changes = -np.inf, None, []
     for _ in range(sweeps):
         changed = 0
         for cell in np.ndindex(table.shape):
@@ -109,13 +111,14 @@ def coordinate_ascent(score, start: np.ndarray, keys: jax.Array, sweeps: int) ->
             scores = np.asarray(score(jnp.asarray(candidates), keys))
             action = int(np.argmax(scores))
             best = float(scores[table[cell]])
+            start_score = best if start_score is None else start_score
             if scores[action] > best:
                 table[cell], best = action, float(scores[action])
                 changed += 1
         changes.append(changed)
         if not changed:
             break
-    return table, best, changes
+    return Ascent(table, best, start_score, changes)
 
 
 def surrogate_search(env_id: str, name: str, episodes: int, sweeps: int) -> dict:
@@ -125,15 +128,14 @@ def surrogate_search(env_id: str, name: str, episodes: int, sweeps: int) -> dict
     out), ``test_gains`` (found minus RBC per held-out key), ``cells``, ``cells_changed``,
     ``changes_per_sweep``, ``table`` and ``seconds``."""
     feature, edges = CLASSES[name]
-    score = table_scorer(env_id, feature, edges)
+    returns = table_returns(env_id, feature, edges)
     train = jax.random.split(jax.random.key(TRAIN_SEED), episodes)
     test = jax.random.split(jax.random.key(TEST_SEED), episodes)
     start = time.perf_counter()
     rbc = rbc_table(len(edges) + 1)
-    table, best, changes = coordinate_ascent(score, rbc, train, sweeps)
-    per_key = table_scorer(env_id, feature, edges, mean=False)
-    test_scores = np.asarray(per_key(jnp.asarray(np.stack([rbc, table])), test))
-    return {"rbc_train": float(score(jnp.asarray(rbc[None]), train)[0]), "found_train": best,
+    table, best, rbc_train, changes = coordinate_ascent(lambda t, k: returns(t, k).mean(axis=1), rbc, train, sweeps)
+    test_scores = np.asarray(returns(jnp.asarray(np.stack([rbc, table])), test))
+    return {"rbc_train": rbc_train, "found_train": best,
             "rbc_test": float(test_scores[0].mean()), "found_test": float(test_scores[1].mean()),
             "test_gains": (test_scores[1] - test_scores[0]).tolist(),
             "cells": int(table.size), "cells_changed": int((table != rbc).sum()), "changes_per_sweep": changes,
@@ -197,7 +199,7 @@ def markdown(store: Store) -> str:
             gain = c["found_test"] - c["rbc_test"]
             lines.append(f"| {env_id} | {name} | {c['cells']} | {c['cells_changed']} | {c['rbc_train']:,.1f} | "
                          f"{c['found_train']:,.1f} | {c['rbc_test']:,.1f} | {c['found_test']:,.1f} | "
-                         f"{gain:+,.1f} ({100 * gain / abs(c['rbc_test']):+.2f}%) | {min(c['test_gains']):+,.1f} |")
+                         f"{gain:+,.1f} ({100 * gain / abs(c['rbc_test']):+.3f}%) | {min(c['test_gains']):+,.1f} |")
     real = [(key.split("|", 1)[1], c) for key, c in cells.items() if key.startswith("real|")]
     if real:
         base = next((c["return"] for label, c in real if label == "RBC"), None)
@@ -223,6 +225,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.sweeps < 1:
         parser.error("--episodes and --sweeps: expected at least 1")
+    if args.real and not args.report_only:
+        try:  # before any search: real EnergyPlus needs the worker environment
+            sinergym_setup.worker_python()
+        except sinergym_setup.SinergymSetupError as e:
+            parser.error(f"--real: {e}")
     store = Store(RESULTS / "hvac_headroom.json", args.any_code)
     for env_id in [] if args.report_only else args.envs:
         for name in CLASSES:

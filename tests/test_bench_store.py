@@ -293,21 +293,24 @@ def test_table1_reports_the_real_energyplus_runs_beside_the_controllers(tmp_path
 
 
 def test_robustness_refuses_a_variant_that_does_not_validate_before_training(tmp_path, monkeypatch, capsys):
-    """robustness.py with a variant whose init_policy (a path relative to the repository root) does
-    not exist from the working folder: exit 2 with one line naming the variant and env, nothing
-    trained or written."""
+    """robustness.py with a variant that validates on its first env and not on its second (rbc_start's
+    init_policy exists for HVAC-1Zone-v0, not for CartPole-v1): exit 2 with one line naming the
+    variant and the env, before any cell trains and with nothing written."""
     from pathlib import Path
 
-    benchmarks = Path(__file__).resolve().parents[1] / "benchmarks"
-    monkeypatch.syspath_prepend(str(benchmarks))  # the script imports bench_common as a top-level module
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))  # the script imports bench_common as a top-level module
     import robustness
 
-    store = benchmarks / "results" / "robustness.json"
-    before = store.read_bytes() if store.exists() else None
-    monkeypatch.chdir(tmp_path)
-    code = robustness.main(["--envs", "HVAC-1Zone-v0", "HVAC-5Zone-v0", "--batches", "0", "--variant", "rbc_start",
+    def no_training(*args, **kwargs):
+        raise AssertionError("a cell trained before every config was checked")
+
+    monkeypatch.setattr(robustness, "run_cell", no_training)
+    monkeypatch.setattr(robustness, "RESULTS", tmp_path)
+    monkeypatch.chdir(root)  # init_policy paths are relative to the repository root
+    code = robustness.main(["--envs", "HVAC-1Zone-v0", "CartPole-v1", "--batches", "0", "--variant", "rbc_start",
                             "--total-steps", "1024"])
     assert code == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 1 and "variant 'rbc_start' on HVAC-1Zone-v0: init_policy" in lines[0]
-    assert (store.read_bytes() if store.exists() else None) == before
+    assert len(lines) == 1 and "variant 'rbc_start' on CartPole-v1: init_policy" in lines[0]
+    assert list(tmp_path.iterdir()) == []

@@ -50,16 +50,17 @@ def test_coordinate_ascent_finds_the_best_table_of_a_separable_score():
         return jnp.asarray(values[np.arange(12)[:, None], np.arange(2)[None, :], t].sum(axis=(1, 2)))
 
     start = rbc_table(2)
-    table, best, changes = coordinate_ascent(score, start, None, sweeps=3)
+    table, best, start_score, changes = coordinate_ascent(score, start, None, sweeps=3)
     expected = values.argmax(axis=-1)
     expected[3, 1] = start[3, 1]
     np.testing.assert_array_equal(table, expected)
     assert best == pytest.approx(values.max(axis=-1).sum())
+    assert start_score == pytest.approx(values[np.arange(12)[:, None], np.arange(2)[None, :], start].sum())
     assert changes[-1] == 0 and len(changes) == 2
-    again, _, changes = coordinate_ascent(score, table, None, sweeps=3)
+    again, _, _, changes = coordinate_ascent(score, table, None, sweeps=3)
     np.testing.assert_array_equal(again, table)
     assert changes == [0]
-    _, _, changes = coordinate_ascent(score, start, None, sweeps=1)
+    *_, changes = coordinate_ascent(score, start, None, sweeps=1)
     assert len(changes) == 1 and changes[0] > 0
 
 
