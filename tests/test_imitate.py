@@ -100,6 +100,7 @@ def test_init_policy_starts_the_actor_from_the_file(tmp_path, tiny):
     assert state.ensemble.weights.shape == (trainer.num_actions, 4)
 
 
+@pytest.mark.slow
 def test_critic_warmup_fits_the_critic_with_the_starting_actor_fixed(tmp_path, tiny):
     """``critic_warmup_steps``: init equals a Python loop of rollout + critic epochs from the cold
     init (the starting rules untouched), and the env steps count the warm-up."""

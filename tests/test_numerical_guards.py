@@ -17,6 +17,7 @@ class NaNAfterCartPole(CartPole):
         return obs, state, jnp.where(state.time > 40, jnp.nan, reward), done, info
 
 
+@pytest.mark.slow
 def test_nan_reward_is_reported_with_update_and_seed():
     envs.register("NaNCartPole-v0", lambda: (NaNAfterCartPole(), NaNAfterCartPole().default_params),
                   envs.spec("CartPole-v1").feature_names, envs.spec("CartPole-v1").action_names)

@@ -266,6 +266,7 @@ def test_shared_step_keeps_one_rule_per_slot_and_never_raises_the_loss(num_a):
 # NSAC with a shared basis: jitted, vmapped; the policy file is nsac-policy/2 and exact.
 
 
+@pytest.mark.slow
 def test_jitted_vmapped_shared_training_run_on_cartpole(tiny):
     config = NSACConfig(env="CartPole-v1", rule_basis="shared", **tiny(4, num_rules=3, critic_epochs=1))
     train = jax.jit(jax.vmap(make_train(config)))

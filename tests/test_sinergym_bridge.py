@@ -245,6 +245,7 @@ def test_training_on_a_bridge_env_runs_seeds_one_after_another(tmp_path):
         env.close()
 
 
+@pytest.mark.slow
 def test_init_policy_fine_tuning_on_a_bridge_env_end_to_end(tmp_path):
     """``nsac train --init-policy`` on a ``sinergym:`` env (the stand-in worker): the run starts
     from the file's rules, trains, evaluates greedily and stochastically and writes its policy."""

@@ -144,7 +144,7 @@ def validated_metrics(mode, updates=8):
     return jax.tree.map(np.asarray, jax.jit(make_train(config))(jax.random.key(5)).metrics)
 
 
-@pytest.mark.parametrize("mode", ["halves", "next"])
+@pytest.mark.parametrize("mode", ["halves", pytest.param("next", marks=pytest.mark.slow)])
 def test_training_keeps_only_steps_that_gain_on_held_out_data(mode):
     m = validated_metrics(mode)
     scale, gain = m["step_scale"], m["validation_gain"]
@@ -156,6 +156,7 @@ def test_training_keeps_only_steps_that_gain_on_held_out_data(mode):
         assert scale[0] == 0 and not np.any((scale[:-1] > 0) & (scale[1:] > 0))
 
 
+@pytest.mark.slow
 def test_next_takes_the_proposal_fitted_to_the_last_rollout():
     config = NSACConfig(env="CartPole-v1", step_validation="next", **tiny_fields(8, num_rules=3))
     trainer = make_trainer(config)
