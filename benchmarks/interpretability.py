@@ -35,11 +35,14 @@ the optimum, HVAC no worse than the current NSAC cell; parameters CartPole <= 25
 12), Acrobot <= 50, MountainCar <= 40, Blackjack <= 30, mean over the Table 1 envs < 40. Missing families are listed, not invented.
 
     .venv/bin/python benchmarks/interpretability.py [--visited 2000] [--extra MountainCar-v0=/tmp/mc]
+        [--no-default-extra]
 
-The committed ``rules/`` files were written with one ``--extra`` flag each for the 10-seed batches
-of the current presets: ``MountainCar-v0=benchmarks/results/policies/MountainCar-v0``,
-``Blackjack-v1=benchmarks/results/policies/Blackjack-v1`` and
-``HVAC-{1,5}Zone-v0=benchmarks/results/robustness/baseline/HVAC-{1,5}Zone-v0/seed0``.
+By default (``DEFAULT_EXTRA``) the envs whose current preset was trained as a 10-seed batch of its
+own are read from that batch: ``MountainCar-v0`` and ``Blackjack-v1`` from
+``benchmarks/results/policies/<env>``, the HVAC surrogates from
+``benchmarks/results/robustness/baseline/<env>/seed0``; ``--extra`` replaces them per env, and
+``--no-default-extra`` reads every env from its group folder. The committed ``rules/`` files are
+this default's output.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_common import Store
+from benchmarks.bench_common import REPOSITORY, OneLineParser, Store
 from benchmarks.prune import batch_stores
 from benchmarks.rule_count import HVAC_ENVS, PARAMETER_TARGETS, RETURN_TARGETS
 from benchmarks.rule_count import return_target as rule_count_target
@@ -64,6 +67,13 @@ PAPER_ENVS = {
     "classic_control": ("CartPole-v1", "MountainCar-v0", "Acrobot-v1"),
     "tabular": ("Blackjack-v1", "Postman-v0"),
     "hvac": ("HVAC-1Zone-v0", "HVAC-5Zone-v0"),
+}
+# Envs whose current preset's policies are a 10-seed batch of their own, repository-relative.
+DEFAULT_EXTRA = {
+    "MountainCar-v0": "benchmarks/results/policies/MountainCar-v0",
+    "Blackjack-v1": "benchmarks/results/policies/Blackjack-v1",
+    "HVAC-1Zone-v0": "benchmarks/results/robustness/baseline/HVAC-1Zone-v0/seed0",
+    "HVAC-5Zone-v0": "benchmarks/results/robustness/baseline/HVAC-5Zone-v0/seed0",
 }
 PAPER_NSAC_PARAMETERS = 61.23  # mean over the paper's environments
 PAPER_SYMPOL_PARAMETERS = 95.6
@@ -311,17 +321,35 @@ def pareto(reports: list[dict], envs_: list[str], out: Path) -> None:
     print(text)
 
 
+def _parse_extra(parser: argparse.ArgumentParser, items: list[str]) -> dict[str, Path]:
+    """``ENV=DIR`` items -> {env: resolved folder}; a malformed item or a missing folder is a parser error."""
+    extra = {}
+    for item in items:
+        env, sep, folder = item.partition("=")
+        if not sep or not env or not folder:
+            parser.error(f"--extra: expected ENV=DIR, got {item!r}")
+        if not Path(folder).is_dir():
+            parser.error(f"--extra: {env}'s folder {folder!r} is not a directory")
+        extra[env] = Path(folder).resolve()
+    return extra
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = OneLineParser(description=__doc__.split("\n\n")[0],
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--visited", type=int, default=2000, help="visited states for threshold rounding (0: none)")
-    parser.add_argument("--extra", action="append", default=[], help="ENV=DIR: policies of another run folder")
+    parser.add_argument("--extra", action="append", default=[],
+                        help="ENV=DIR: read ENV's policies from another run folder (replaces its default)")
+    parser.add_argument("--no-default-extra", action="store_true",
+                        help="read every env from its group folder, not from DEFAULT_EXTRA's batches")
     parser.add_argument("--out", default=str(RESULTS / "rules"), help="output folder")
     args = parser.parse_args(argv)
+    if args.visited < 0:
+        parser.error(f"--visited: must be >= 0, got {args.visited}")
     folders = {env: (RESULTS / group / env, RESULTS / f"{group}.json") for group, envs_ in PAPER_ENVS.items() for env in envs_}
-    for item in args.extra:
-        env, _, folder = item.partition("=")
-        folders[env] = (Path(folder).resolve(), Path(folder).resolve() / "missing-group.json")
+    defaults = {} if args.no_default_extra else {env: REPOSITORY / folder for env, folder in DEFAULT_EXTRA.items()}
+    for env, folder in {**defaults, **_parse_extra(parser, args.extra)}.items():
+        folders[env] = (folder, folder / "missing-group.json")
     out = Path(args.out)
     reports, missing = [], []
     for env, (folder, group_file) in folders.items():

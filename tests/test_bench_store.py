@@ -151,6 +151,22 @@ def test_pareto_claims_a_return_target_only_on_ten_seeds():
     assert summary["best_return_within_size"]["family"] == "pruned"
 
 
+def test_interpretability_reads_the_preset_batches_by_default_and_refuses_bad_extra_in_one_line(capsys):
+    """The folders the committed rules/ files come from are the defaults, and they exist; a malformed or
+    missing ``--extra`` exits with status 2 and one line before anything is read."""
+    from benchmarks import interpretability
+    from benchmarks.bench_common import REPOSITORY
+
+    for env, folder in interpretability.DEFAULT_EXTRA.items():
+        assert interpretability._policy_paths(env, REPOSITORY / folder), (env, folder)
+    for bad in (["--extra", "MountainCar-v0"], ["--extra", "MountainCar-v0=/no/such/folder"], ["--visited", "-1"]):
+        with pytest.raises(SystemExit) as exit_info:
+            interpretability.main(bad)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "error:" in err, err
+
+
 def test_real_policy_folders_are_resumable_by_file_content(tmp_path, monkeypatch):
     """benchmarks/hvac.py --real-policies: one real year per policy file, stored after each, and a
     rerun runs only the files whose content changed (the EnergyPlus year is faked here)."""
