@@ -86,29 +86,55 @@ def yearly_returns(env_id: str, key: jax.Array) -> dict[str, object]:
     return {"constant": np.asarray(constants).round(1).tolist(), "rule_based": float(rbc)}
 
 
+class RealYears:
+    """Simulated years in real Sinergym (``REAL_ID``) via the bridge, of a family of policies
+    ``policy(obs [D], feature names, argument) -> action`` (traceable) that differ only in ``argument``
+    (a pytree of arrays of fixed shapes, e.g. an int table ``[12, B]``). One EnergyPlus worker and one
+    compiled year serve every call, started at the first; each call resets the episode with the same
+    key, so a year depends on the argument only. Use as a context manager, which closes the worker."""
+
+    def __init__(self, policy):
+        self.policy, self.env, self._run = policy, None, None
+
+    def _start(self) -> None:
+        self.env, params = envs.make(f"sinergym:{REAL_ID}")
+        env, steps, policy = self.env, params.max_steps_in_episode, self.policy
+        names = envs.spec(f"sinergym:{REAL_ID}").feature_names
+
+        @jax.jit
+        def run(key, argument):
+            obs, state = env.reset(key)
+
+            def body(carry, k):
+                obs, state, total = carry
+                obs, state, r, _, _, _ = env.step(k, state, policy(obs, names, argument))
+                return (obs, state, total + r), None
+
+            return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), jax.random.split(key, steps))[0][2]
+
+        self.steps, self._run = steps, run
+
+    def __call__(self, argument=None) -> tuple[float, float]:
+        """(yearly return, steps/s) of one simulated year of ``policy`` with ``argument``."""
+        if self._run is None:
+            self._start()
+        start = time.perf_counter()
+        total = float(self._run(jax.random.key(0), argument))
+        return total, self.steps / (time.perf_counter() - start)
+
+    def __enter__(self) -> "RealYears":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.env is not None:
+            self.env.close()
+
+
 def real_year(policy) -> tuple[float, float]:
     """(yearly return, steps/s) of ``policy`` (``obs [D], feature names -> action``, traceable) in real
     Sinergym (``REAL_ID``) via the bridge: one simulated year in one EnergyPlus worker."""
-    env, params = envs.make(f"sinergym:{REAL_ID}")
-    names = envs.spec(f"sinergym:{REAL_ID}").feature_names
-
-    @jax.jit
-    def run(key):
-        obs, state = env.reset(key)
-
-        def body(carry, k):
-            obs, state, total = carry
-            obs, state, r, _, _, _ = env.step(k, state, policy(obs, names))
-            return (obs, state, total + r), None
-
-        keys = jax.random.split(key, params.max_steps_in_episode)
-        return jax.lax.scan(body, (obs, state, jnp.float32(0.0)), keys)[0][2]
-
-    start = time.perf_counter()
-    total = float(run(jax.random.key(0)))
-    speed = params.max_steps_in_episode / (time.perf_counter() - start)
-    env.close()
-    return total, speed
+    with RealYears(lambda obs, names, _: policy(obs, names)) as year:
+        return year()
 
 
 def real_rule_based_return() -> tuple[float, float]:

@@ -41,7 +41,7 @@ import numpy as np
 
 import envs
 from benchmarks.bench_common import RESULTS, OneLineParser, Store, add_any_code_flag
-from benchmarks.hvac import real_year, surrogate_year
+from benchmarks.hvac import RealYears, surrogate_year
 from envs import hvac, sinergym_setup
 from nsac_jax.util.files import write_text_atomic
 
@@ -168,15 +168,20 @@ def combine_improvements(tables: list[np.ndarray], returns: list[float]) -> np.n
     return combined
 
 
-def real_cell(store: Store, label: str, table: np.ndarray) -> float:
+def month_table_policy(obs: jax.Array, names: tuple[str, ...], table: jax.Array) -> jax.Array:
+    """:class:`benchmarks.hvac.RealYears`'s policy form of the month table ``table`` (int ``[12, 1]``)."""
+    return table_controller(table, names, None, ())(obs)
+
+
+def real_cell(store: Store, label: str, table: np.ndarray, real_years: RealYears) -> float:
     """The yearly return in real EnergyPlus of the month table ``table`` (int ``[12]``): from the
-    store, else one simulated year through the bridge, then stored."""
+    store, else one simulated year of ``real_years`` (a :class:`RealYears` of
+    :func:`month_table_policy`), then stored."""
     key, settings = f"real|{label}", {"table": table.tolist()}
     cell = store.get(key, settings)
     if cell is None:
         start = time.perf_counter()
-        by_month = jnp.asarray(table[:, None])
-        total, _ = real_year(lambda obs, names: table_controller(by_month, names, None, ())(obs))
+        total, _ = real_years(jnp.asarray(table[:, None], jnp.int32))
         cell = {"return": total, "seconds": time.perf_counter() - start}
         store.put(key, settings, cell)
         print(f"[{key}] {total:,.1f}", flush=True)
@@ -245,11 +250,12 @@ def main(argv=None) -> int:
                   flush=True)
     if args.real and not args.report_only:
         deviations = month_deviations()
-        returns = [real_cell(store, label, table) for label, table in deviations]
-        combined = combine_improvements([t for _, t in deviations], returns)
-        months = ", ".join(str(m + 1) for m in np.flatnonzero(combined != deviations[0][1]))
-        if months:
-            real_cell(store, f"RBC with every improving deviation (months {months})", combined)
+        with RealYears(month_table_policy) as real_years:
+            returns = [real_cell(store, label, table, real_years) for label, table in deviations]
+            combined = combine_improvements([t for _, t in deviations], returns)
+            months = ", ".join(str(m + 1) for m in np.flatnonzero(combined != deviations[0][1]))
+            if months:
+                real_cell(store, f"RBC with every improving deviation (months {months})", combined, real_years)
     write_text_atomic(RESULTS / "hvac_headroom.md", markdown(store))
     print(markdown(store))
     return 0
