@@ -128,6 +128,7 @@ class RealYears:
     def __exit__(self, *exc) -> None:
         if self.env is not None:
             self.env.close()
+        self.env, self._run = None, None
 
 
 def real_year(policy) -> tuple[float, float]:

@@ -209,7 +209,8 @@ def markdown(store: Store) -> str:
     if real:
         base = next((c["return"] for label, c in real if label == "RBC"), None)
         lines += ["", "## Real EnergyPlus: the RBC and its one-month deviations", "",
-                  "`sinergym:Eplus-5zone-hot-discrete-v1`, one simulated year each (deterministic weather).", "",
+                  "`sinergym:Eplus-5zone-hot-discrete-v1`, one simulated year each (deterministic weather). Wall "
+                  "seconds include the worker's start and compilation for the first year a run computes.", "",
                   "| controller | yearly return | vs RBC | wall s |", "| --- | --- | --- | --- |"]
         for label, c in sorted(real, key=lambda lc: -lc[1]["return"]):
             diff = "" if base is None else f"{c['return'] - base:+,.1f}"

@@ -1,9 +1,10 @@
 """Interpretability benchmark: the size of the NSAC policies the other benchmarks produced.
 
-For each environment of the paper, reads ``benchmarks/results/<group>/<env>/policy_seed*.json``
-(groups: classic_control, tabular, hvac) and the per-seed greedy returns from
-``benchmarks/results/<group>.json`` (``return_per_seed``) or ``<env>/summary.json``
-(``final_return_per_seed``), and writes to ``benchmarks/results/rules/``:
+For each environment of the paper, reads the policy files ``policy_seed*.json`` of its folder and
+their per-seed greedy returns, and writes to ``benchmarks/results/rules/``. An env's folder is its
+``DEFAULT_EXTRA`` batch (below) where it has one, else ``benchmarks/results/<group>/<env>/`` (groups:
+classic_control, tabular, hvac; returns from ``benchmarks/results/<group>.json``'s
+``return_per_seed`` or ``<env>/summary.json``'s ``final_return_per_seed``):
 
 * ``complexity.md`` / ``complexity.json``: rules, conditions and parameters (one per weight and
   one per threshold, the paper's count) per env, mean over seeds, of the canonical form that
@@ -15,7 +16,7 @@ For each environment of the paper, reads ``benchmarks/results/<group>/<env>/poli
 Environments without policies are listed as missing. ``--extra ENV=DIR`` adds (or replaces) an
 env with the policies of another run folder, e.g. one written by ``nsac train --out DIR`` or a
 batch of ``benchmarks/robustness.py`` (``results/robustness/<variant>/<env>/seed<B>``, whose
-returns come from ``robustness.json``). The
+returns come from ``robustness.json``). Without a folder of their own (``--no-default-extra``), the
 HVAC surrogates' policies are read from ``benchmarks/results/hvac_policies/<env>_seed*.json``
 with their returns from ``hvac.json``.
 
@@ -334,6 +335,18 @@ def _parse_extra(parser: argparse.ArgumentParser, items: list[str]) -> dict[str,
     return extra
 
 
+def run_folders(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Path]:
+    """The envs read from a run folder of their own: ``DEFAULT_EXTRA`` (unless ``--no-default-extra``;
+    a default folder without policy files is a parser error), then ``--extra``, which wins."""
+    folders = {}
+    for env, folder in ({} if args.no_default_extra else DEFAULT_EXTRA).items():
+        folders[env] = REPOSITORY / folder
+        if not list(folders[env].glob("policy_seed*.json")):
+            parser.error(f"DEFAULT_EXTRA: {env}'s folder {folder} has no policy_seed*.json; pass --extra or "
+                         "--no-default-extra")
+    return {**folders, **_parse_extra(parser, args.extra)}
+
+
 def main(argv=None) -> None:
     parser = OneLineParser(description=__doc__.split("\n\n")[0],
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -341,14 +354,13 @@ def main(argv=None) -> None:
     parser.add_argument("--extra", action="append", default=[],
                         help="ENV=DIR: read ENV's policies from another run folder (replaces its default)")
     parser.add_argument("--no-default-extra", action="store_true",
-                        help="read every env from its group folder, not from DEFAULT_EXTRA's batches")
+                        help="read every env from its group folder (HVAC: hvac_policies/), not from DEFAULT_EXTRA's batches")
     parser.add_argument("--out", default=str(RESULTS / "rules"), help="output folder")
     args = parser.parse_args(argv)
     if args.visited < 0:
         parser.error(f"--visited: must be >= 0, got {args.visited}")
     folders = {env: (RESULTS / group / env, RESULTS / f"{group}.json") for group, envs_ in PAPER_ENVS.items() for env in envs_}
-    defaults = {} if args.no_default_extra else {env: REPOSITORY / folder for env, folder in DEFAULT_EXTRA.items()}
-    for env, folder in {**defaults, **_parse_extra(parser, args.extra)}.items():
+    for env, folder in run_folders(parser, args).items():
         folders[env] = (folder, folder / "missing-group.json")
     out = Path(args.out)
     reports, missing = [], []

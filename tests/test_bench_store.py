@@ -151,20 +151,30 @@ def test_pareto_claims_a_return_target_only_on_ten_seeds():
     assert summary["best_return_within_size"]["family"] == "pruned"
 
 
-def test_interpretability_reads_the_preset_batches_by_default_and_refuses_bad_extra_in_one_line(capsys):
-    """The folders the committed rules/ files come from are the defaults, and they exist; a malformed or
-    missing ``--extra`` exits with status 2 and one line before anything is read."""
+def test_interpretability_reads_the_preset_batches_by_default_and_refuses_bad_extra_in_one_line(tmp_path, capsys):
+    """The folders the committed rules/ files come from are the defaults and hold policy files; ``--extra``
+    replaces one of them and ``--no-default-extra`` drops them; a malformed or missing ``--extra`` exits
+    with status 2 and one line before anything is read or written."""
     from benchmarks import interpretability
-    from benchmarks.bench_common import REPOSITORY
+    from benchmarks.bench_common import REPOSITORY, OneLineParser
 
-    for env, folder in interpretability.DEFAULT_EXTRA.items():
-        assert interpretability._policy_paths(env, REPOSITORY / folder), (env, folder)
+    parser = OneLineParser()
+    parser.add_argument("--extra", action="append", default=[])
+    parser.add_argument("--no-default-extra", action="store_true")
+    defaults = interpretability.run_folders(parser, parser.parse_args([]))
+    assert defaults == {env: REPOSITORY / folder for env, folder in interpretability.DEFAULT_EXTRA.items()}
+    assert all(list(folder.glob("policy_seed*.json")) for folder in defaults.values())
+    replaced = interpretability.run_folders(parser, parser.parse_args(["--extra", f"MountainCar-v0={tmp_path}"]))
+    assert replaced["MountainCar-v0"] == tmp_path.resolve() and replaced["Blackjack-v1"] == defaults["Blackjack-v1"]
+    assert interpretability.run_folders(parser, parser.parse_args(["--no-default-extra"])) == {}
+    out = tmp_path / "rules"
     for bad in (["--extra", "MountainCar-v0"], ["--extra", "MountainCar-v0=/no/such/folder"], ["--visited", "-1"]):
         with pytest.raises(SystemExit) as exit_info:
-            interpretability.main(bad)
+            interpretability.main(bad + ["--out", str(out)])
         assert exit_info.value.code == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "error:" in err, err
+    assert not out.exists()
 
 
 def test_real_policy_folders_are_resumable_by_file_content(tmp_path, monkeypatch):
