@@ -94,7 +94,7 @@ class RealYears:
     key, so a year depends on the argument only. Use as a context manager, which closes the worker."""
 
     def __init__(self, policy):
-        self.policy, self.env, self._run = policy, None, None
+        self.policy, self.env, self._run, self.steps = policy, None, None, 0
 
     def _start(self) -> None:
         self.env, params = envs.make(f"sinergym:{REAL_ID}")
@@ -115,7 +115,8 @@ class RealYears:
         self.steps, self._run = steps, run
 
     def __call__(self, argument=None) -> tuple[float, float]:
-        """(yearly return, steps/s) of one simulated year of ``policy`` with ``argument``."""
+        """(yearly return, steps/s) of one simulated year of ``policy`` with ``argument``; the first call's
+        steps/s includes compiling the year (the worker starts before the timing)."""
         if self._run is None:
             self._start()
         start = time.perf_counter()

@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+import envs
 from benchmarks.bench_common import REPOSITORY, OneLineParser, Store
 from benchmarks.prune import batch_stores
 from benchmarks.rule_count import HVAC_ENVS, PARAMETER_TARGETS, RETURN_TARGETS
@@ -329,6 +330,10 @@ def _parse_extra(parser: argparse.ArgumentParser, items: list[str]) -> dict[str,
         env, sep, folder = item.partition("=")
         if not sep or not env or not folder:
             parser.error(f"--extra: expected ENV=DIR, got {item!r}")
+        try:
+            envs.spec(env)
+        except ValueError:
+            parser.error(f"--extra: unknown environment {env!r}")
         if not Path(folder).is_dir():
             parser.error(f"--extra: {env}'s folder {folder!r} is not a directory")
         extra[env] = Path(folder).resolve()

@@ -168,7 +168,8 @@ def test_interpretability_reads_the_preset_batches_by_default_and_refuses_bad_ex
     assert replaced["MountainCar-v0"] == tmp_path.resolve() and replaced["Blackjack-v1"] == defaults["Blackjack-v1"]
     assert interpretability.run_folders(parser, parser.parse_args(["--no-default-extra"])) == {}
     out = tmp_path / "rules"
-    for bad in (["--extra", "MountainCar-v0"], ["--extra", "MountainCar-v0=/no/such/folder"], ["--visited", "-1"]):
+    for bad in (["--extra", "MountainCar-v0"], ["--extra", "MountainCar-v0=/no/such/folder"],
+                ["--extra", f"Mountaincar-v0={tmp_path}"], ["--visited", "-1"]):
         with pytest.raises(SystemExit) as exit_info:
             interpretability.main(bad + ["--out", str(out)])
         assert exit_info.value.code == 2
