@@ -352,7 +352,8 @@ def run_folders(parser: argparse.ArgumentParser, args: argparse.Namespace) -> di
     return {**folders, **_parse_extra(parser, args.extra)}
 
 
-def main(argv=None) -> None:
+def build_parser() -> OneLineParser:
+    """The command line of :func:`main`."""
     parser = OneLineParser(description=__doc__.split("\n\n")[0],
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--visited", type=int, default=2000, help="visited states for threshold rounding (0: none)")
@@ -361,6 +362,11 @@ def main(argv=None) -> None:
     parser.add_argument("--no-default-extra", action="store_true",
                         help="read every env from its group folder (HVAC: hvac_policies/), not from DEFAULT_EXTRA's batches")
     parser.add_argument("--out", default=str(RESULTS / "rules"), help="output folder")
+    return parser
+
+
+def main(argv=None) -> None:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.visited < 0:
         parser.error(f"--visited: must be >= 0, got {args.visited}")

@@ -156,11 +156,9 @@ def test_interpretability_reads_the_preset_batches_by_default_and_refuses_bad_ex
     replaces one of them and ``--no-default-extra`` drops them; a malformed or missing ``--extra`` exits
     with status 2 and one line before anything is read or written."""
     from benchmarks import interpretability
-    from benchmarks.bench_common import REPOSITORY, OneLineParser
+    from benchmarks.bench_common import REPOSITORY
 
-    parser = OneLineParser()
-    parser.add_argument("--extra", action="append", default=[])
-    parser.add_argument("--no-default-extra", action="store_true")
+    parser = interpretability.build_parser()
     defaults = interpretability.run_folders(parser, parser.parse_args([]))
     assert defaults == {env: REPOSITORY / folder for env, folder in interpretability.DEFAULT_EXTRA.items()}
     assert all(list(folder.glob("policy_seed*.json")) for folder in defaults.values())
