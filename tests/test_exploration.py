@@ -94,8 +94,10 @@ def test_known_counts_on_a_toy_trajectory():
 
 
 def test_trainer_counts_every_reached_state_across_updates(tiny):
-    trainer = make_trainer(NSACConfig(env="Postman-Fixed-v0", count_bonus=0.5, count_buckets=512, **tiny(2, **FAST)))
-    assert make_trainer(NSACConfig(env="Postman-Fixed-v0", **tiny(2, **FAST))).init(jax.random.key(0)).visit_counts.shape == (1,)
+    trainer = make_trainer(NSACConfig(env="Postman-Fixed-v0", count_bonus=0.5, count_actions=False, count_buckets=512,
+                                      **tiny(2, **FAST)))
+    unbonused = NSACConfig(env="Postman-Fixed-v0", count_bonus=0.0, count_actions=False, **tiny(2, **FAST))
+    assert make_trainer(unbonused).init(jax.random.key(0)).visit_counts.shape == (1,)
     update = jax.jit(trainer.update)
     state = trainer.init(jax.random.key(0))
     assert state.visit_counts.shape == (512,)

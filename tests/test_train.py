@@ -160,6 +160,22 @@ def test_per_env_defaults_apply_at_construction_and_explicit_values_win():
     assert None not in config.to_dict().values()
 
 
+def test_a_variant_takes_its_family_row_updated_by_its_own(monkeypatch):
+    """Postman-Fixed-v0 (family Postman-v0) gets its own preset, Postman-v0 does not; where both
+    rows exist, the variant's values win and the family's others still apply."""
+    from nsac_jax.learning.defaults import PRESETS
+
+    fixed = NSACConfig(env="Postman-Fixed-v0")
+    for field, value in PRESETS["Postman-Fixed-v0"].items():
+        assert getattr(fixed, field) == value, field
+    assert (NSACConfig(env="Postman-v0").count_bonus, NSACConfig(env="Postman-v0").max_conditions) == (0.0, 3)
+    monkeypatch.setattr(NSACConfig, "ENV_DEFAULTS", {"Postman-v0": {"gamma": 0.9, "count_bonus": 1.0},
+                                                      "Postman-Fixed-v0": {"count_bonus": 2.0}})
+    merged = NSACConfig(env="Postman-Fixed-v0")
+    assert (merged.gamma, merged.count_bonus) == (0.9, 2.0)
+    assert NSACConfig(env="Postman-v0").count_bonus == 1.0
+
+
 def test_every_per_env_default_names_a_field_that_takes_it():
     """A preset key whose field has a non-None default would be silently ignored: refuse it here."""
     import dataclasses

@@ -100,12 +100,13 @@ class NSACConfig(ConfigBase):
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
                                           "entropy_coef": 0.0, "count_bonus": 0.0, "count_bin": 1.0, "stagger_envs": False,
-                                          "max_kl": 0.0, "max_kl_refit": False}
+                                          "max_kl": 0.0, "max_kl_refit": False, "max_conditions": 3,
+                                          "count_actions": False, "trust_states": 0}
     ENV_DEFAULTS: ClassVar[dict[str, dict[str, Any]]] = PRESETS
 
     env: str = "CartPole-v1"
     num_rules: int = 12
-    max_conditions: int = 3
+    max_conditions: int | None = None
     rule_basis: str = "per_action"
     num_envs: int = 8
     rollout_steps: int = 128
@@ -136,7 +137,7 @@ class NSACConfig(ConfigBase):
     count_bin: float | None = None
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
-    count_actions: bool = False
+    count_actions: bool | None = None
     intercept: bool = False
     kl_target: float = 0.0
     max_kl: float | None = None
@@ -147,7 +148,7 @@ class NSACConfig(ConfigBase):
     critic_cyclic_time: bool = False
     step_validation: str = "off"
     step_validation_z: float = 0.0
-    trust_states: int = 0
+    trust_states: int | None = None
     anchor_kl: float = 0.0
 
     @property
@@ -203,14 +204,15 @@ class NSACConfig(ConfigBase):
         check_int("trust_states", self.trust_states, 0, 2**20)
         if self.trust_states and not (self.max_kl or self.anchor_kl):
             raise ValueError("trust_states: bounds the KL to the rollout or start policy on past states; set max_kl > 0 "
-                             "or anchor_kl > 0 with it")
+                             "or anchor_kl > 0 with it, or trust_states = 0")
         if self.step_validation == "halves" and (self.num_envs < 2 or self.num_envs % 2):
             raise ValueError("step_validation: \"halves\" fits the step on half of the envs and checks it on the other "
                              f"half; expected an even num_envs >= 2, got {self.num_envs}")
         if self.intercept and self.init_policy:
             raise ValueError("intercept: the actor starts from init_policy's rules; give one or the other")
         if self.count_actions and not self.count_bonus:
-            raise ValueError("count_actions: counts (state, action) pairs for the count bonus; set count_bonus > 0 with it")
+            raise ValueError("count_actions: counts (state, action) pairs for the count bonus; set count_bonus > 0 with it, "
+                             "or count_actions = false")
         check_env(self.env)
         check_action_mask(self.action_mask, spec)
         self._check_feature_names("actor_exclude", spec)

@@ -111,11 +111,14 @@ class ConfigBase:
 
     @classmethod
     def env_defaults(cls, env: str) -> dict[str, Any]:
-        """The values ``env`` sets (its registry family's row: a variant such as a short-episode
-        HVAC id registered with ``family=`` gets its base env's defaults)."""
+        """The values ``env`` sets: its registry family's row (a variant such as a short-episode
+        HVAC id registered with ``family=`` gets its base env's defaults), updated by the variant's
+        own row where it has one."""
         import envs
 
-        return dict(cls.ENV_DEFAULTS.get(envs.family(env), {})) if isinstance(env, str) else {}
+        if not isinstance(env, str):
+            return {}
+        return {**cls.ENV_DEFAULTS.get(envs.family(env), {}), **cls.ENV_DEFAULTS.get(env, {})}
 
     @classmethod
     def default_sources(cls, env: str) -> dict[str, tuple[Any, str]]:
