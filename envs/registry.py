@@ -55,7 +55,7 @@ class _Entry:
     factory: Callable[[], tuple[Any, Any]]
     feature_names: tuple[str, ...] | None  # None: derived from the observation space
     action_names: tuple[str, ...] | None
-    family: str | None  # the env whose per-env defaults apply (a variant's base env); None: itself
+    family: str | None  # the env whose per-env defaults apply (a variant's base env), updated by the variant's own; None: itself
     host_bound: bool
 
 
@@ -81,7 +81,8 @@ def register(
     host_bound: bool | None = None,
 ) -> None:
     """Register ``factory() -> (env, env_params)`` under ``env_id``; ``family`` names the env
-    whose per-env learner defaults this one shares (e.g. a short-episode variant's base env);
+    whose per-env learner defaults this one shares (e.g. a short-episode variant's base env; a
+    learner's row for ``env_id`` itself, where there is one, updates them);
     ``host_bound`` defaults to that of the id's prefix (``sinergym:``), else False."""
     if host_bound is None:
         prefix = _prefix_of(env_id)

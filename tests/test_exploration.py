@@ -94,9 +94,10 @@ def test_known_counts_on_a_toy_trajectory():
 
 
 def test_trainer_counts_every_reached_state_across_updates(tiny):
+    unbounded = dict(max_kl=0.0, max_kl_refit=False, trust_states=0)  # Postman-Fixed-v0's preset has the bound
     trainer = make_trainer(NSACConfig(env="Postman-Fixed-v0", count_bonus=0.5, count_actions=False, count_buckets=512,
-                                      **tiny(2, **FAST)))
-    unbonused = NSACConfig(env="Postman-Fixed-v0", count_bonus=0.0, count_actions=False, **tiny(2, **FAST))
+                                      **unbounded, **tiny(2, **FAST)))
+    unbonused = NSACConfig(env="Postman-Fixed-v0", count_bonus=0.0, count_actions=False, **unbounded, **tiny(2, **FAST))
     assert make_trainer(unbonused).init(jax.random.key(0)).visit_counts.shape == (1,)
     update = jax.jit(trainer.update)
     state = trainer.init(jax.random.key(0))
@@ -109,7 +110,8 @@ def test_trainer_counts_every_reached_state_across_updates(tiny):
 
 def test_trainer_counts_state_action_pairs_of_the_rollout(tiny):
     """count_actions: the counts hold the (obs, action) pairs of the rollout (not next_obs)."""
-    config = NSACConfig(env="Postman-Fixed-v0", count_bonus=5.0, count_actions=True, count_buckets=4096, **tiny(2, **FAST))
+    config = NSACConfig(env="Postman-Fixed-v0", count_bonus=5.0, count_actions=True, count_buckets=4096, max_kl=0.0,
+                        max_kl_refit=False, trust_states=0, **tiny(2, **FAST))
     trainer = make_trainer(config)
     state = trainer.init(jax.random.key(3))
     _, traj, env_reward, after = jax.jit(trainer.rollout)(jax.random.key(4), state)

@@ -168,7 +168,9 @@ def test_a_variant_takes_its_family_row_updated_by_its_own(monkeypatch):
     fixed = NSACConfig(env="Postman-Fixed-v0")
     for field, value in PRESETS["Postman-Fixed-v0"].items():
         assert getattr(fixed, field) == value, field
-    assert (NSACConfig(env="Postman-v0").count_bonus, NSACConfig(env="Postman-v0").max_conditions) == (0.0, 3)
+    for env in ("Postman-v0", "CartPole-v1"):
+        config = NSACConfig(env=env)
+        assert (config.count_bonus, config.count_actions, config.max_conditions, config.trust_states) == (0.0, False, 3, 0)
     monkeypatch.setattr(NSACConfig, "ENV_DEFAULTS", {"Postman-v0": {"gamma": 0.9, "count_bonus": 1.0},
                                                       "Postman-Fixed-v0": {"count_bonus": 2.0}})
     merged = NSACConfig(env="Postman-Fixed-v0")
@@ -185,7 +187,10 @@ def test_every_per_env_default_names_a_field_that_takes_it():
     for algo in ALGOS.values():
         cls = algo.config_cls
         defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-        tables = [cls.DEFAULTS] + [cls.env_defaults(env) for env in envs.list_envs()[:8]]
+        rows = {**getattr(cls, "ENV_DEFAULTS", {}), **getattr(cls, "LOCAL", {}), **getattr(cls, "ZOO", {})}
+        unknown = [env for env in rows if not envs.is_known(env)]
+        assert not unknown, (algo.name, unknown)  # a misspelt id would never apply
+        tables = [cls.DEFAULTS] + [cls.env_defaults(env) for env in [*rows, *envs.list_envs()[:8]]]
         for table in tables:
             for key in table:
                 assert key in defaults and defaults[key] is None, (algo.name, key)

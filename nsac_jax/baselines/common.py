@@ -76,8 +76,9 @@ def hard_target(target_params, params, steps_before: jax.Array, steps_after: jax
 
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig(ConfigBase):
-    """Base of the baseline configs. Fields left ``None`` take the env's value (its row of the
-    class's ``LOCAL`` table, then of its ``ZOO`` table, which wins), else the ``DEFAULTS``: the one
+    """Base of the baseline configs. Fields left ``None`` take the env's value (its registry
+    family's row of the class's ``LOCAL`` table, then of its ``ZOO`` table, then the env's own rows
+    where a variant has them, each winning over the ones before), else the ``DEFAULTS``: the one
     per-env mechanism of :class:`~nsac_jax.util.configfields.ConfigBase`. ``action_mask`` (envs
     with masks): the policy-gradient baselines mask logits (sb3-contrib's MaskablePPO), the
     value-based ones take the arg-max and the bootstrap over legal actions only."""
@@ -91,8 +92,10 @@ class BaselineConfig(ConfigBase):
     def env_defaults(cls, env: str) -> dict[str, Any]:
         import envs
 
-        family = envs.family(env) if isinstance(env, str) else None
-        return {**cls.LOCAL.get(family, {}), **cls.ZOO.get(family, {})}
+        if not isinstance(env, str):
+            return {}
+        family = envs.family(env)
+        return {**cls.LOCAL.get(family, {}), **cls.ZOO.get(family, {}), **cls.LOCAL.get(env, {}), **cls.ZOO.get(env, {})}
 
     def validate(self, spec=None):
         """Raise ``ValueError`` naming the first bad field; returns self. Subclasses extend it."""

@@ -44,8 +44,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Postman-v0: no row. Tried and not kept (2 seeds x 150k, greedy): the count bonus
     # count_bonus = 1 on masked Postman-v0 counted on the letter statuses -197.90 (without: -191.6
     # at 300k); the bonus and conditions of Postman-Fixed-v0's row below, on masked Postman-v0:
-    # 2 seeds x 2M -199.79 (Table 1's default cell: -109.90); with its KL bound too, 2 seeds x 1M
-    # -151.49 (the default: -133.39).
+    # 2 seeds x 2M -199.79 (Table 1's default cell: -109.90); its KL bound alone on the default
+    # config, 2 seeds x 1M, -151.49 (without: -133.39).
     # Postman-Fixed-v0 (its own row; the Q-table's comes from its family Postman-v0): without a
     # bonus no seed ever delivers (-200.00, Table 1). MBIE-EB's count_bonus / sqrt(n(s, a)) on
     # (state, action) pairs rewards a first pickup, which a state count cannot (a pickup on the
@@ -53,10 +53,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # carrying it"; the KL bound on a reservoir of past states keeps replacements from turning the
     # ensemble over every ~13 updates. Unmasked, 10 seeds x 2M, greedy (README, Postman): -12.05
     # +- 94.00 (8 seeds deliver, 32.02-37.97); without the bound -90.80 +- 124.76 (5 deliver).
-    # Tried and not kept: count_bonus 1 on states (2 seeds x 150k) -200.00; on (state, action) pairs
-    # 5 (-200.00), 20 with 3 conditions (-200.00),
-    # 8 conditions (28.52 on 2 seeds), 24 rules (27.25, -200.00), kl_coef 2 (-200.00);
-    # max_conditions 4 without a bonus (2 seeds x 100k) -200.00.
+    # Tried and not kept (2 seeds, without the bound): count_bonus 1 on states (150k) -200.00;
+    # max_conditions 4 without a bonus (100k) -200.00; at 2M with count_actions: count_bonus 5
+    # -200.00, 20 with 3 conditions -200.00, 6 conditions without a bonus -200.00, 8 conditions
+    # 28.52, 24 rules 27.25 and -200.00, kl_coef 2 -200.00 (the row's bonus and 6 conditions
+    # without the bound: 32.08). The fields go together: a config that zeroes count_bonus must
+    # also set count_actions = false, and one that zeroes max_kl trust_states = 0.
     "Postman-Fixed-v0": {"count_bonus": 10.0, "count_actions": True, "max_conditions": 6, "max_kl": 0.01,
                          "max_kl_refit": True, "trust_states": 1024},
 }
