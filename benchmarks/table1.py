@@ -1,6 +1,7 @@
 """The NSAC paper's Table 1 from this package: every learner on every environment, N seeds each.
 
     python benchmarks/table1.py [--quick] [--seeds 10] [--envs ...] [--algos ...] [--episodes 100] [--out DIR]
+                                [--policies DIR]
 
 Learners: ``qtable``, ``dqn``, ``rainbow``, ``a2c``, ``ppo`` (RL-Zoo defaults per env where the zoo has
 them, see nsac_jax/baselines/), ``sympol`` and ``dsdt`` (the tree actors, the SYMPOL authors'
@@ -268,6 +269,9 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=None, help="greedy evaluation episodes per seed (default 100; --quick 10)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"folder of the JSON and markdown files (default {RESULTS})")
     parser.add_argument("--report-only", action="store_true", help="rewrite the markdown from the JSON, train nothing")
+    parser.add_argument("--policies", type=Path, default=None, metavar="DIR",
+                        help="also write each cell this invocation trains into DIR/<row>_<algo>/ (slashes as '_'): its "
+                             "policy_seed{i}.json files (for nsac rules/eval/prune) and curves.csv/png (default: none)")
     add_any_code_flag(parser)
     args = parser.parse_args(argv)
     env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)
@@ -300,8 +304,12 @@ def main(argv=None) -> int:
             if record:
                 print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
+                files = None if args.policies is None else args.policies / f"{run_id}_{algo}".replace("/", "_")
+                if files is not None:
+                    files.mkdir(parents=True, exist_ok=True)
                 record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
-                                  exact_blackjack=env_id == "Blackjack-v1", checkpoints=store.checkpoint_dir(key, settings))
+                                  exact_blackjack=env_id == "Blackjack-v1", out=files,
+                                  checkpoints=store.checkpoint_dir(key, settings))
             store.put(key, settings, record)
             print(f"[{key}] {fmt(record['return_mean'], record['return_std'], 3)} in {record['wall_seconds']:.0f} s", flush=True)
     store.meta(jax_version=jax.__version__, devices=[str(d) for d in jax.local_devices()])

@@ -339,3 +339,25 @@ def test_robustness_refuses_a_variant_that_does_not_validate_before_training(tmp
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "variant 'rbc_start' on CartPole-v1: init_policy" in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_table1_writes_a_trained_cells_files_only_with_policies(tmp_path, monkeypatch):
+    """--policies DIR hands run_cell the folder DIR/<row>_<algo> (a row's '/' as '_'), created; without
+    it no folder is written."""
+    from benchmarks import table1
+
+    folders = []
+
+    def fake_cell(algo, config, seeds, episodes, log, exact_blackjack=False, base_seed=0, out=None, checkpoints=None):
+        folders.append(out)
+        return {"algo": algo, "env": config.env, "seeds": seeds, "return_mean": 1.0, "return_std": 0.0,
+                "return_per_seed": [1.0] * seeds, "wall_seconds": 1.0, "train_seconds": 1.0}
+
+    monkeypatch.setattr(table1, "run_cell", fake_cell)
+    monkeypatch.setattr(table1, "optimal_values", lambda store, env_ids: {})
+    monkeypatch.setattr(table1, "markdown", lambda *args: "")
+    argv = ["--envs", "Postman-Fixed-v0/masked", "--algos", "qtable", "--seeds", "2", "--out", str(tmp_path / "a")]
+    assert table1.main(argv + ["--policies", str(tmp_path / "p")]) == 0
+    assert folders == [tmp_path / "p" / "Postman-Fixed-v0_masked_qtable"] and folders[0].is_dir()
+    argv[-1] = str(tmp_path / "b")
+    assert table1.main(argv) == 0 and folders[1] is None
