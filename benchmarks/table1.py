@@ -304,8 +304,8 @@ def main(argv=None) -> int:
             if record:
                 print(f"[{key}] the same run is {record['reused_from']}: reused", flush=True)
             else:
-                files = None if args.policies is None else args.policies / f"{run_id}_{algo}".replace("/", "_")
-                if files is not None:
+                files = args.policies / f"{run_id}_{algo}".replace("/", "_") if args.policies else None
+                if files:
                     files.mkdir(parents=True, exist_ok=True)
                 record = run_cell(algo, config, seeds, cell_episodes, lambda m, k=key: print(f"[{k}] {m}", flush=True),
                                   exact_blackjack=env_id == "Blackjack-v1", out=files,

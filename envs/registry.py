@@ -55,7 +55,7 @@ class _Entry:
     factory: Callable[[], tuple[Any, Any]]
     feature_names: tuple[str, ...] | None  # None: derived from the observation space
     action_names: tuple[str, ...] | None
-    family: str | None  # the env whose per-env defaults apply (a variant's base env), updated by the variant's own; None: itself
+    family: str | None  # the env whose per-env defaults apply, a variant's base env (its own rows win); None: itself
     host_bound: bool
 
 
