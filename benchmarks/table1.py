@@ -30,7 +30,8 @@ action of ``hvac.json``), which this script reports but does not train. A cell a
 with the same settings (seeds, budget, episodes and the full resolved config) is not recomputed, so an interrupted run resumes where it stopped.
 An NSAC cell that ``benchmarks/robustness.py`` already ran with the same settings (its seeds
 0-9 batch, the same resolved config and episodes) is taken from ``robustness.json`` rather than
-trained again; the cell records ``reused_from``.
+trained again; the cell records ``reused_from``. ``--policies DIR`` keeps what each trained cell
+learnt: its ``policy_seed{i}.json`` files and curves in ``DIR/<row>_<algo>/`` (a row's ``/`` as ``_``).
 
 ``--quick``: 2 seeds, 16k env steps (HVAC: 7-day episodes, 8k steps), 10 evaluation episodes,
 on CartPole-v1, Blackjack-v1 and HVAC-1Zone-v0 only: a smoke test of every learner and every
@@ -271,7 +272,8 @@ def main(argv=None) -> int:
     parser.add_argument("--report-only", action="store_true", help="rewrite the markdown from the JSON, train nothing")
     parser.add_argument("--policies", type=Path, default=None, metavar="DIR",
                         help="also write each cell this invocation trains into DIR/<row>_<algo>/ (slashes as '_'): its "
-                             "policy_seed{i}.json files (for nsac rules/eval/prune) and curves.csv/png (default: none)")
+                             "policy_seed{i}.json files (learners that have one; for nsac rules/eval/prune) and "
+                             "curves.csv/png (default: none)")
     add_any_code_flag(parser)
     args = parser.parse_args(argv)
     env_ids = args.envs or list(QUICK_ENVS if args.quick else BUDGETS)

@@ -14,7 +14,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (benchmarks/robustness.py): seeds 100-109 499.35 (worst 494.4; replacements bounded only:
     # 497.34, worst 473.4; neither: 473.51, worst 289.1), seeds 0-9 499.98 (worst 499.8; 500.00
     # without). MountainCar is unchanged by the replacement bound (-100.82 / -100.00), the rest
-    # is not measured with it, so it stays a preset.
+    # is not measured with it (Postman-Fixed-v0: its own row below), so it stays a preset.
     "CartPole-v1": {"total_steps": 500_000, "max_kl": 0.01, "max_kl_refit": True},
     # The same bound gets Acrobot's worst seed above -90 on both batches (10 seeds x 1M, greedy):
     # seeds 100-109 -84.34 (worst -87.6; without: -84.42, worst -92.2), seeds 0-9 -83.86 (worst
@@ -53,11 +53,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # carrying it"; the KL bound on a reservoir of past states keeps replacements from turning the
     # ensemble over every ~13 updates. Unmasked, 10 seeds x 2M, greedy (README, Postman): -12.05
     # +- 94.00 (8 seeds deliver, 32.02-37.97); without the bound -90.80 +- 124.76 (5 deliver).
+    # The row also sets the masked runs (action_mask = true), Table 1's Postman-Fixed-v0/masked:
+    # 37.36 +- 3.50, one seed at 26.92 (without the row: 38.16 +- 0.71, every seed >= 37.04).
     # Tried and not kept (2 seeds, without the bound): count_bonus 1 on states (150k) -200.00;
-    # max_conditions 4 without a bonus (100k) -200.00; at 2M with count_actions: count_bonus 5
-    # -200.00, 20 with 3 conditions -200.00, 6 conditions without a bonus -200.00, 8 conditions
-    # 28.52, 24 rules 27.25 and -200.00, kl_coef 2 -200.00 (the row's bonus and 6 conditions
-    # without the bound: 32.08). The fields go together: a config that zeroes count_bonus must
+    # max_conditions 4 without a bonus (100k) -200.00; at 2M, 6 conditions without a bonus
+    # -200.00, and with count_actions: count_bonus 5 -200.00, 20 with 3 conditions -200.00, 8
+    # conditions 28.52, 24 rules 27.25 and -200.00, kl_coef 2 -200.00 (the row's bonus and 6
+    # conditions without the bound: 32.08). The fields go together: a config that zeroes count_bonus must
     # also set count_actions = false, and one that zeroes max_kl trust_states = 0.
     "Postman-Fixed-v0": {"count_bonus": 10.0, "count_actions": True, "max_conditions": 6, "max_kl": 0.01,
                          "max_kl_refit": True, "trust_states": 1024},
