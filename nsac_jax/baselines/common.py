@@ -14,7 +14,7 @@ from nsac_jax.core.rules import masked_logits
 from nsac_jax.learning.networks import MLP
 from nsac_jax.learning.normalize import RunningStats, inputs_of
 from nsac_jax.learning.protocol import Learner
-from nsac_jax.util.configfields import ConfigBase, check_action_mask, check_bool, check_env, check_int
+from nsac_jax.util.configfields import ConfigBase, check_action_mask, check_bool, check_env, check_int, env_rows
 
 
 def all_finite(*trees) -> jax.Array:
@@ -90,12 +90,7 @@ class BaselineConfig(ConfigBase):
 
     @classmethod
     def env_defaults(cls, env: str) -> dict[str, Any]:
-        import envs
-
-        if not isinstance(env, str):
-            return {}
-        family = envs.family(env)
-        return {**cls.LOCAL.get(family, {}), **cls.ZOO.get(family, {}), **cls.LOCAL.get(env, {}), **cls.ZOO.get(env, {})}
+        return env_rows(env, cls.LOCAL, cls.ZOO)
 
     def validate(self, spec=None):
         """Raise ``ValueError`` naming the first bad field; returns self. Subclasses extend it."""

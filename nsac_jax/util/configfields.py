@@ -100,6 +100,20 @@ def coerce_field(key: str, kind: type | None, value: Any) -> Any:
     return value
 
 
+def env_rows(env: str, *tables: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """``env``'s merged rows of per-env tables: every table's row for ``env``'s registry family,
+    then every table's row for ``env`` itself; a later row wins. ``{}`` for a non-string env."""
+    import envs
+
+    if not isinstance(env, str):
+        return {}
+    merged: dict[str, Any] = {}
+    for key in dict.fromkeys((envs.family(env), env)):  # an env that is its own family: once
+        for table in tables:
+            merged.update(table.get(key, {}))
+    return merged
+
+
 class ConfigBase:
     """Base of frozen config dataclasses: per-env defaults resolved and the result validated at
     construction; ``to_dict`` and a type-checked ``from_dict``; the run length of a rollout
@@ -113,12 +127,8 @@ class ConfigBase:
     def env_defaults(cls, env: str) -> dict[str, Any]:
         """The values ``env`` sets: its registry family's row (a variant such as a short-episode
         HVAC id registered with ``family=`` gets its base env's defaults), updated by the variant's
-        own row where it has one."""
-        import envs
-
-        if not isinstance(env, str):
-            return {}
-        return {**cls.ENV_DEFAULTS.get(envs.family(env), {}), **cls.ENV_DEFAULTS.get(env, {})}
+        own row where it has one (:func:`env_rows`)."""
+        return env_rows(env, cls.ENV_DEFAULTS)
 
     @classmethod
     def default_sources(cls, env: str) -> dict[str, tuple[Any, str]]:
