@@ -13,7 +13,9 @@ For every
 prunes with ``--max-drop`` = (the policy's return - the target), so the bound is the target (a
 policy already below it is pruned with drop 0), on ``--episodes`` episodes of seed 0, then
 measures the pruned policy on ``--holdout`` fresh episodes (seed 1), because pruning selects on
-the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). On Blackjack every
+the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). ``--validation N``
+adds ``nsac prune --validation-episodes N`` on episodes of seed 2: the pruned policy also loses at most
+the same drop there (early stopping along the removals; recorded per seed). On Blackjack every
 return is the exact expected return (``nsac prune`` measures it so), and the held-out columns repeat
 it. ``--max-block`` and ``--candidates`` are ``nsac prune``'s (several rules per measurement; rules
 tried one at a time before a seed stops). Writes
@@ -59,6 +61,7 @@ TARGETS = {"CartPole-v1": (495.0, 25), "Acrobot-v1": (-85.0, 50), "MountainCar-v
            "HVAC-5Zone-v0": (-8630.0, None)}
 # greedy episodes to prune on and held out, where 100 would be too slow (HVAC: a simulated year each)
 EPISODES = {"HVAC-1Zone-v0": (1, 5), "HVAC-5Zone-v0": (1, 5)}
+VALIDATION_SEED = 2  # --validation episodes: neither the pruning episodes' seed (0) nor the held-out ones' (1)
 
 
 def batch_name(env: str, tag: str = "") -> str:
@@ -73,12 +76,14 @@ def batch_stores(folder: Path, env: str) -> list[tuple[str, Path]]:
 
 
 def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max_block: int, target: float,
-               candidates: int = 3) -> dict:
-    """Prune one policy file down to the return ``target``."""
+               candidates: int = 3, validation: int = 0) -> dict:
+    """Prune one policy file down to the return ``target`` (with ``validation`` episodes of seed
+    ``VALIDATION_SEED``: ``nsac prune --validation-episodes``)."""
     policy = RulePolicy.load(path)
     before = policy_return(policy, env, episodes, 0)
-    result = prune_policy(policy, env, max_drop=max(0.0, before - target), episodes=episodes, max_block=max_block,
-                          candidates=candidates)
+    drop = max(0.0, before - target)
+    result = prune_policy(policy, env, max_drop=drop, episodes=episodes, max_block=max_block,
+                          candidates=candidates, validation_episodes=validation, validation_seed=VALIDATION_SEED)
     result.policy.save(out)
     return {"policy": repo_relative(path), "policy_sha256": file_sha256(path),
             "parameters_before": policy.complexity()["parameters"],
@@ -87,7 +92,9 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "holdout_before": policy_return(policy, env, holdout, 1),
             "holdout_after": policy_return(result.policy, env, holdout, 1),
             "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
-            "max_block": max_block, "target": target, "candidates": candidates}
+            "max_block": max_block, "target": target, "candidates": candidates, "validation": validation,
+            "validation_before": None if result.validation_bound is None else result.validation_bound + drop,
+            "validation_after": result.validation_return}
 
 
 def table(env: str, rows: dict, episodes: int, holdout: int, target: float) -> str:
@@ -118,6 +125,9 @@ def main() -> None:
     ap.add_argument("--holdout", type=int, default=None, help="held-out episodes (default 100; HVAC 5)")
     ap.add_argument("--max-block", type=int, default=1, help="most rules removed per measurement (nsac prune --max-block)")
     ap.add_argument("--candidates", type=int, default=3, help="rules tried before a seed stops (nsac prune --candidates)")
+    ap.add_argument("--validation", type=int, default=0,
+                    help=f"validation episodes of seed {VALIDATION_SEED} (nsac prune --validation-episodes): the pruned "
+                         "policy also loses at most the allowed drop there; 0: off")
     ap.add_argument("--max-seeds", type=int, default=None, help="prune only the first N saved policies")
     ap.add_argument("--policies", type=Path, default=None,
                     help="folder of policy_seed*.json (default: benchmarks/results/classic_control/<env>)")
@@ -125,6 +135,10 @@ def main() -> None:
     ap.add_argument("--target", type=float, default=None,
                     help="the return bound to prune down to (default: the env's target, see above)")
     args = ap.parse_args()
+    if args.validation < 0:
+        ap.exit(2, f"prune.py: --validation: expected an integer >= 0, got {args.validation}\n")
+    if args.validation and envs.spec(args.env).has_exact_return:
+        ap.exit(2, f"prune.py: --validation: {args.env}'s return is exact; there are no episodes to validate on\n")
     if args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag):
         ap.exit(2, f"prune.py: --tag: letters, digits, '_', '.' and '-' only, got {args.tag!r}\n")
     target = TARGETS[args.env][0] if args.target is None else args.target
@@ -145,13 +159,13 @@ def main() -> None:
     rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == repo_relative(wanted[seed])
             and r.get("policy_sha256") == file_sha256(wanted[seed])
             and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target
-            and r.get("candidates", 3) == args.candidates}
+            and r.get("candidates", 3) == args.candidates and r.get("validation", 0) == args.validation}
     for path in paths[:args.max_seeds]:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
             continue
         rows[seed] = prune_seed(path, args.env, args.episodes, args.holdout, out / name / path.name, args.max_block,
-                                 target, args.candidates)
+                                 target, args.candidates, args.validation)
         r = rows[seed]
         print(f"seed {seed}: {r['parameters_before']} -> {r['parameters_after']} parameters, return "
               f"{r['return_before']:.4f} -> {r['return_after']:.4f} (held out {r['holdout_before']:.4f} -> {r['holdout_after']:.4f})",

@@ -72,6 +72,35 @@ def test_a_refit_that_changes_more_decisions_than_the_plain_removal_is_not_kept(
             assert kept[rule.conditions] == pytest.approx((0.0, rule.weight), rel=1e-6)
 
 
+@pytest.mark.parametrize("max_drop, validation_loss, rules_left", [(0.0, 0.0, 2), (0.0, 100.0, 3), (50.0, 100.0, 3),
+                                                                   (100.0, 100.0, 2)])
+def test_validation_episodes_step_back_to_the_last_policy_within_the_drop_there(monkeypatch, max_drop, validation_loss,
+                                                                                 rules_left):
+    """The search removes the rule that cannot fire (seed 0's episodes are real rollouts). On the
+    validation episodes (seed 7) the written policy's score is faked: the original's real score
+    there, minus ``validation_loss`` without the rule. The pruned policy is written only where
+    that loses at most ``max_drop``, else the original's canonical form, with no steps."""
+    import nsac_jax.running.prune as prune
+
+    real = prune.policy_return
+    original = real(_policy(), ENV, EPISODES, 7)
+
+    def policy_return(policy, env_id, episodes, seed, exact=None):
+        if seed != 7:
+            return real(policy, env_id, episodes, seed, exact)
+        return original - (0.0 if len(policy.stored_rules()) == 3 else validation_loss)
+
+    monkeypatch.setattr(prune, "policy_return", policy_return)
+    result = prune.prune_policy(_policy(), ENV, max_drop=max_drop, episodes=EPISODES, num_states=400,
+                                validation_episodes=EPISODES, validation_seed=7)
+    assert len(result.policy.stored_rules()) == rules_left
+    assert len(result.steps) == 3 - rules_left
+    assert result.validation_bound == original - max_drop
+    assert result.validation_return == original - (validation_loss if rules_left == 2 else 0.0)
+    assert result.validation_return >= result.validation_bound
+    assert result.return_mean == real(result.policy, ENV, EPISODES, 0) >= result.bound
+
+
 def _save(policy: RulePolicy, tmp_path) -> str:
     path = tmp_path / "p.json"
     policy.save(path)
@@ -90,6 +119,14 @@ def test_prune_refuses_bad_arguments(tmp_path, capsys):
         assert err.count("\n") == 1 and word in err
     with pytest.raises(ValueError, match="max_drop: expected a finite number >= 0"):
         prune_policy(_policy(), ENV, max_drop=-0.5)
+    blackjack = tmp_path / "blackjack.json"
+    _blackjack_policy([]).save(blackjack)
+    assert cli.main(["prune", "--policy", str(blackjack), "--env", "Blackjack-v1", "--validation-episodes", "10",
+                     "--out", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--validation-episodes" in err
+    with pytest.raises(ValueError, match="^validation_episodes: "):
+        prune_policy(_blackjack_policy([]), "Blackjack-v1", validation_episodes=10)
 
 
 def _blackjack_policy(extra: list[Rule]) -> RulePolicy:

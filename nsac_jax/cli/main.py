@@ -203,6 +203,12 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "hundreds of rules, whose one-rule-per-measurement pruning takes long)")
     pr.add_argument("--candidates", type=_int_at_least(1), default=3, help="rules tried one at a time, best ranked "
                     "first, before pruning stops because none keeps the return within the bound")
+    pr.add_argument("--validation-episodes", type=_int_at_least(0), default=0, help="greedy episodes, of "
+                    "--validation-seed, that take no part in choosing removals: the written policy must also lose at "
+                    "most --max-drop on them (the last kept policy that does is written), so the pruning does not "
+                    "overfit its own episodes; 0: off. Not on an env with an exact return")
+    pr.add_argument("--validation-seed", type=_int_at_least(0), default=None,
+                    help="seed of the validation episodes (default: --seed + 1)")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
@@ -375,17 +381,24 @@ def cmd_eval(args) -> None:
 
 def cmd_prune(args) -> None:
     from nsac_jax.running.prune import prune_policy
+    from nsac_jax.running.runner import checked_spec
     from nsac_jax.util.files import write_text_atomic
 
     policy = _load_policy(args.policy)
+    if args.validation_episodes and checked_spec(policy, args.env).has_exact_return:
+        raise UsageError(f"--validation-episodes: {args.env} has an exact return, which cannot overfit episodes; "
+                         "leave it at 0")
     log = lambda line: print(line, file=sys.stderr)  # noqa: E731
     result = prune_policy(policy, args.env, args.max_drop, args.episodes, args.states, args.seed,
-                          candidates=args.candidates, max_block=args.max_block, log=log)
+                          candidates=args.candidates, max_block=args.max_block,
+                          validation_episodes=args.validation_episodes, validation_seed=args.validation_seed, log=log)
     write_text_atomic(args.out, result.policy.to_json() + "\n")
     before, after = policy.complexity()["parameters"], result.policy.complexity()["parameters"]
     print(f"wrote {args.out}: {before} -> {after} parameters, greedy return {result.original_return:.3f} -> "
           f"{result.return_mean:.3f} (bound {result.bound:.3f}; "
-          f"{'exact expected return' if result.evaluation == 'exact' else f'{args.episodes} episodes, seed {args.seed}'})")
+          f"{'exact expected return' if result.evaluation == 'exact' else f'{args.episodes} episodes, seed {args.seed}'})"
+          + (f"; validation episodes {result.validation_return:.3f} (bound {result.validation_bound:.3f})"
+             if args.validation_episodes else ""))
 
 
 def cmd_imitate(args) -> None:

@@ -29,11 +29,19 @@ The written policy is the canonical form of the last kept one, measured once mor
 ``nsac eval`` measures it (``runner.policy_return``: same episodes and seed, or the exact
 return); if that measurement fell below the bound the previous kept policy is
 taken instead, so the result never scores below it. Its rules and explanations are exact for the new policy (they are its own rules).
+
+Every kept removal is chosen on the same episodes, so a long chain of removals drifts onto the
+policies that happen to score well there (Acrobot: pruned to 10 parameters above -85 on the pruning
+episodes, -87.4 on fresh ones). With ``validation_episodes`` the written policy must also lose at
+most ``max_drop`` against the original on that many other episodes (seed ``validation_seed``),
+which take no part in choosing the removals: the last kept policy within the bound on both is
+written (early stopping along the chain of removals).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -69,8 +77,10 @@ class PruneStep:
 @dataclasses.dataclass(frozen=True)
 class PruneResult:
     """The pruned policy (canonical form) with its measured return, the original's, the bound
-    (original return - max_drop), the kept removals in order, and how returns were measured
-    (``"exact"`` or ``"<N> episodes"``)."""
+    (original return - max_drop), the kept removals in order, how returns were measured
+    (``"exact"`` or ``"<N> episodes"``), and the written policy's greedy return on the validation
+    episodes with its bound there (the original's return there - max_drop; both None without
+    them)."""
 
     policy: RulePolicy
     return_mean: float
@@ -78,6 +88,8 @@ class PruneResult:
     bound: float
     steps: tuple[PruneStep, ...]
     evaluation: str
+    validation_return: float | None = None
+    validation_bound: float | None = None
 
 
 def _cross_entropy(scores: jax.Array, target: jax.Array) -> jax.Array:
@@ -116,26 +128,37 @@ def decisions_changed(outputs: np.ndarray, weights: np.ndarray, keep: np.ndarray
 
 def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episodes: int = 100, num_states: int = 4000,
                  seed: int = 0, candidates: int = 3, reg: float = 1e-3, newton_steps: int = 30,
-                 exact: bool | None = None, max_block: int = 1,
-                 log: Callable[[str], None] | None = None) -> PruneResult:
+                 exact: bool | None = None, max_block: int = 1, validation_episodes: int = 0,
+                 validation_seed: int | None = None, log: Callable[[str], None] | None = None) -> PruneResult:
     """Prune ``policy`` on ``env_id`` (see the module docstring). Returns are greedy means over
     ``episodes`` episodes from ``seed`` (as ``nsac eval --episodes --seed``), or with ``exact``
     (default: whenever ``env_id`` has an exact return) the exact expected return; decisions and
     the refit use ``num_states`` states the original visits (half sampled, half greedy); up to
-    ``max_block`` rules go in one measurement (module docstring). Raises
+    ``max_block`` rules go in one measurement (module docstring); with ``validation_episodes`` the
+    written policy also loses at most ``max_drop`` on that many episodes of ``validation_seed``
+    (default ``seed + 1``; module docstring). Raises
     ``ValueError`` naming a bad argument, ``UsageError`` for an env the policy does not fit."""
     if isinstance(max_drop, bool) or not isinstance(max_drop, (int, float)) or not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"max_drop: expected a finite number >= 0, got {max_drop!r}")
     for name, value, low in (("episodes", episodes, 1), ("num_states", num_states, 2), ("candidates", candidates, 1),
-                             ("newton_steps", newton_steps, 1), ("max_block", max_block, 1)):
+                             ("newton_steps", newton_steps, 1), ("max_block", max_block, 1),
+                             ("validation_episodes", validation_episodes, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
+    validation_seed = seed + 1 if validation_seed is None else validation_seed
+    if isinstance(validation_seed, bool) or not isinstance(validation_seed, int) or validation_seed < 0:
+        raise ValueError(f"validation_seed: expected an integer >= 0, got {validation_seed!r}")
     log = log or (lambda _: None)
     exact = checked_spec(policy, env_id).has_exact_return if exact is None else exact
+    if exact and validation_episodes:
+        raise ValueError("validation_episodes: the return is measured exactly here, so there are no episodes to "
+                         "overfit and none to validate on; expected 0")
 
     original_return = policy_return(policy, env_id, episodes, seed, exact)
     evaluation = "exact" if exact else f"{episodes} episodes"
     bound = original_return - max_drop
+    validation_original = policy_return(policy, env_id, validation_episodes, validation_seed) if validation_episodes else None
+    validation_bound = None if validation_original is None else validation_original - max_drop
     states = np.concatenate([visited_states(policy, env_id, num_states // 2, seed=seed),
                              visited_states(policy, env_id, num_states - num_states // 2, seed=seed, greedy=True)])
     target_probs = policy.probabilities(states).astype(np.float32)  # [N, A]
@@ -157,12 +180,11 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     def refit(weights, rule_mask):
         return fit(weights, rule_mask, outputs, jnp.asarray(target_probs))
 
-    @jax.jit
-    def rollout_return(weights, rule_mask):
+    @functools.partial(jax.jit, static_argnums=3)
+    def rollout_return(weights, rule_mask, key, num_episodes):
         ens = ensemble.replace(weights=weights, rule_mask=rule_mask)
-        return jnp.mean(evaluate(jax.random.key(seed), env, env_params,
-                                 lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask), episodes, limit,
-                                 policy.action_mask))
+        return jnp.mean(evaluate(key, env, env_params, lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask),
+                                 num_episodes, limit, policy.action_mask))
 
     greedy_on = jax.jit(lambda weights, rule_mask, obs: rules_lib.greedy_actions(
         ensemble.replace(weights=weights, rule_mask=rule_mask), obs))
@@ -170,7 +192,16 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     def greedy_return(weights, rule_mask) -> float:
         if exact:
             return env.exact_return(env_params, lambda obs: greedy_on(weights, rule_mask, obs))
-        return float(rollout_return(weights, rule_mask))
+        return float(rollout_return(weights, rule_mask, jax.random.key(seed), episodes))
+
+    def validated(weights, keep) -> bool:
+        """Whether the kept policy meets the bound on the validation episodes (always, without
+        them); the quick check on the padded ensemble, before the written policy's own."""
+        if not validation_episodes:
+            return True
+        mask = jnp.asarray(pattern & keep[None, :])
+        return float(rollout_return(jnp.asarray(weights), mask, jax.random.key(validation_seed),
+                                    validation_episodes)) >= validation_bound
 
     def as_policy(weights: np.ndarray, keep: np.ndarray) -> RulePolicy:
         kept = [SharedRule(r.conditions, tuple(float(w) for w in weights[:, k])) for k, r in enumerate(rules) if keep[k]]
@@ -180,7 +211,9 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     weights, keep = np.asarray(ensemble.weights) * pattern, np.ones(len(rules), bool)
     kept_states, steps = [(weights, keep)], []
     log(f"original: {policy.complexity()['parameters']} parameters, greedy return {original_return:.3f} "
-        f"(bound {bound:.3f}), {len(states)} visited states")
+        f"(bound {bound:.3f}), {len(states)} visited states"
+        + (f"; {validation_original:.3f} on the validation episodes (bound {validation_bound:.3f})"
+           if validation_episodes else ""))
 
     sample_outputs = np.asarray(outputs)  # [N, A, K]
 
@@ -222,10 +255,16 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
             break
         block = min(2, max_block)
     for weights, keep in reversed(kept_states):  # re-measure what is written, as `nsac eval` does
-        pruned = as_policy(weights, keep)
-        measured = policy_return(pruned, env_id, episodes, seed, exact)
-        if measured >= bound:
-            return PruneResult(pruned, measured, original_return, bound, tuple(steps), evaluation)
+        pruned, below = as_policy(weights, keep), "on the validation episodes"
+        if validated(weights, keep):
+            measured = policy_return(pruned, env_id, episodes, seed, exact)
+            held = policy_return(pruned, env_id, validation_episodes, validation_seed) if validation_episodes else None
+            if measured >= bound and (held is None or held >= validation_bound):
+                return PruneResult(pruned, measured, original_return, bound, tuple(steps), evaluation, held,
+                                   validation_bound)
+            below = "measured as nsac eval does" if measured < bound else below
         steps = steps[:-1]
-        log(f"measured {measured:.3f} < bound for the last kept policy: stepping back")
-    return PruneResult(policy, original_return, original_return, bound, (), evaluation)
+        log(f"the last kept policy ({pruned.complexity()['parameters']} parameters) is below the bound {below}: "
+            "stepping back")
+    return PruneResult(policy, original_return, original_return, bound, (), evaluation, validation_original,
+                       validation_bound)
