@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nsac_jax.learning.config import NSACConfig
-from nsac_jax.learning.exploration import cell_bucket, count_bonus
+from nsac_jax.learning.exploration import bonus_scale, cell_bucket, count_bonus
 from nsac_jax.learning.nsac import make_trainer
 from nsac_jax.util.hashing import fnv1a
 
@@ -108,17 +108,34 @@ def test_trainer_counts_every_reached_state_across_updates(tiny):
         assert float(metrics["reward_max"]) in (-1.0, 20.0, 40.0, 60.0)  # the env's reward, without the bonus
 
 
-def test_trainer_counts_state_action_pairs_of_the_rollout(tiny):
-    """count_actions: the counts hold the (obs, action) pairs of the rollout (not next_obs)."""
+@pytest.mark.parametrize("decay_from, update, scale", [(1.0, 7, 1.0), (0.5, 1, 1.0), (0.5, 5, 0.8), (0.0, 9, 0.0)])
+def test_trainer_counts_state_action_pairs_of_the_rollout(tiny, decay_from, update, scale):
+    """count_actions: the counts hold the (obs, action) pairs of the rollout (not next_obs), and
+    the bonus is ``5 * scale / sqrt(n)``, ``scale`` the annealing's factor at ``update`` of 10."""
     config = NSACConfig(env="Postman-Fixed-v0", count_bonus=5.0, count_actions=True, count_buckets=4096, max_kl=0.0,
-                        max_kl_refit=False, trust_states=0, **tiny(2, **FAST))
+                        max_kl_refit=False, trust_states=0, count_bonus_decay_from=decay_from, **tiny(10, **FAST))
+    assert config.num_updates == 10
     trainer = make_trainer(config)
-    state = trainer.init(jax.random.key(3))
+    state = trainer.init(jax.random.key(3)).replace(update=update)
     _, traj, env_reward, after = jax.jit(trainer.rollout)(jax.random.key(4), state)
     buckets = np.asarray(cell_bucket(traj.obs, 1.0, 4096, traj.action)).ravel()
     np.testing.assert_array_equal(np.asarray(after.visit_counts), np.bincount(buckets, minlength=4096))
     np.testing.assert_allclose(np.asarray(traj.reward - env_reward).ravel(),
-                               5.0 / np.sqrt(np.bincount(buckets, minlength=4096)[buckets]), rtol=1e-6)
+                               5.0 * scale / np.sqrt(np.bincount(buckets, minlength=4096)[buckets]), rtol=1e-6, atol=1e-7)
+
+
+@given(st.integers(0, 999), st.integers(1, 1000), st.floats(0.0, 1.0))
+@settings(max_examples=200, deadline=None)
+def test_bonus_scale_is_one_then_falls_linearly_to_zero_at_the_last_update(update, num_updates, decay_from):
+    update = min(update, num_updates - 1)
+    done = (update + 1) / num_updates  # fraction of the run after this update
+    if decay_from == 1.0 or done <= decay_from:
+        expected = 1.0
+    else:
+        expected = (1.0 - done) / (1.0 - decay_from)
+    assert float(bonus_scale(jnp.int32(update), num_updates, decay_from)) == pytest.approx(expected, abs=1e-6)
+    if update == num_updates - 1 and decay_from < 1.0:
+        assert float(bonus_scale(jnp.int32(update), num_updates, decay_from)) == 0.0
 
 
 def test_count_fields_are_validated():
@@ -128,6 +145,11 @@ def test_count_fields_are_validated():
         make_trainer(NSACConfig(count_bin=0.0))
     with pytest.raises(ValueError, match="count_buckets"):
         make_trainer(NSACConfig(count_buckets=0))
+    for bad in (1.5, -0.1, float("nan"), True):
+        with pytest.raises(ValueError, match=r"^count_bonus_decay_from: expected a number in \[0.0, 1.0\]"):
+            make_trainer(NSACConfig(count_bonus_decay_from=bad))
+    assert "count_bonus_decay_from" not in NSACConfig().to_dict()  # stored cells' settings stay comparable
+    assert NSACConfig(count_bonus_decay_from=0.5).to_dict()["count_bonus_decay_from"] == 0.5
     with pytest.raises(ValueError, match="count_actions"):
         make_trainer(NSACConfig(count_actions=True))
     with pytest.raises(ValueError, match="count_actions"):

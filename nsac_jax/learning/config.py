@@ -18,6 +18,7 @@ from nsac_jax.util.configfields import (
     check_float,
     check_hidden,
     check_int,
+    omit_at_default,
 )
 
 ADVANTAGES = ("gae", "td0")
@@ -54,7 +55,9 @@ class NSACConfig(ConfigBase):
     of the features ``count_features`` names, all when empty; hashed into ``count_buckets``
     buckets; :mod:`nsac_jax.learning.exploration`); with ``count_actions`` it counts (state,
     action) pairs instead and pays ``count_bonus / sqrt(n(s, a))`` to the transition taking
-    ``a`` in ``s``.
+    ``a`` in ``s``. ``count_bonus_decay_from`` < 1 anneals the bonus: full for that fraction of
+    the updates, then linearly down to 0 at the last (``exploration.bonus_scale``; 1, the default,
+    keeps it constant).
     ``stagger_envs``: before training, env ``i`` of ``num_envs`` takes ``i/num_envs`` of an episode
     of random actions (:func:`nsac_jax.learning.rollout.stagger`, not counted in ``total_steps``),
     so one rollout spans the episode (for HVAC: every season) instead of one date.
@@ -138,6 +141,7 @@ class NSACConfig(ConfigBase):
     count_buckets: int = 2**16
     count_features: tuple[str, ...] = ()
     count_actions: bool | None = None
+    count_bonus_decay_from: float = omit_at_default(1.0)
     intercept: bool = False
     kl_target: float = 0.0
     max_kl: float | None = None
@@ -191,6 +195,7 @@ class NSACConfig(ConfigBase):
         for name in ("actor_reg", "kl_coef", "entropy_coef", "kl_target", "max_kl", "count_bonus", "step_validation_z",
                      "anchor_kl"):
             check_float(name, getattr(self, name), 0.0, math.inf)
+        check_float("count_bonus_decay_from", self.count_bonus_decay_from, 0.0, 1.0)
         check_choice("advantage", self.advantage, ADVANTAGES)
         check_choice("search", self.search, tuple(SEARCHES))
         check_choice("rule_basis", self.rule_basis, RULE_BASES)

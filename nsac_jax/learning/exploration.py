@@ -13,6 +13,10 @@ Littman 2008): an action rarely tried in a state pays until it has been tried th
 ``(coef / penalty)^2`` times, which is what a tabular learner's optimistic start does. A state
 bonus cannot do this on Postman: a pickup tried on the wrong cell reaches a state already counted,
 so the -10 is all it learns, and every pickup is suppressed before one succeeds.
+
+A bonus that never ends keeps paying for pairs the greedy path seldom takes, so the policy learns
+the reward plus the bonus, not the reward. ``bonus_scale`` anneals it: full until a fraction of
+the run, then linearly to 0 at the last update.
 """
 
 from __future__ import annotations
@@ -43,3 +47,14 @@ def count_bonus(counts: jax.Array, obs: jax.Array, coef: float, bin_width: float
     bucket = cell_bucket(obs, bin_width, counts.shape[0], actions)
     counts = counts.at[bucket.reshape(-1)].add(1.0)
     return counts, coef / jnp.sqrt(counts[bucket])
+
+
+def bonus_scale(update: jax.Array, num_updates: int, decay_from: float) -> jax.Array:
+    """The bonus's factor at ``update`` (0-based) of ``num_updates``: 1 until the fraction
+    ``decay_from`` of the updates, then linearly down to 0 at the last update,
+    ``clip((1 - (update + 1) / num_updates) / (1 - decay_from), 0, 1)``; always 1 with
+    ``decay_from = 1``."""
+    if decay_from >= 1.0:
+        return jnp.ones((), jnp.float32)
+    left = 1.0 - (update + 1) / num_updates
+    return jnp.clip(left / (1.0 - decay_from), 0.0, 1.0).astype(jnp.float32)

@@ -44,7 +44,7 @@ from nsac_jax.learning.adaptive import adapt_kl_coef
 from nsac_jax.learning.config import NSACConfig
 from nsac_jax.learning.cyclic import cyclic_encoding
 from nsac_jax.learning.evaluate import episode_limit
-from nsac_jax.learning.exploration import count_bonus
+from nsac_jax.learning.exploration import bonus_scale, count_bonus
 from nsac_jax.learning.networks import MLP, fit_minibatches, normalize_advantages, value_loss
 from nsac_jax.learning.normalize import RunningStats, init_stats, normalize, update_stats
 from nsac_jax.learning.protocol import Learner, build_learner, train_function
@@ -351,7 +351,8 @@ class Trainer(Learner):
         if c.count_bonus > 0:   # reached states, or (state, action) pairs with count_actions
             counted = traj.obs if c.count_actions else traj.next_obs
             counted = counted[..., self.count_columns] if c.count_features else counted
-            counts, bonus = count_bonus(state.visit_counts, counted, c.count_bonus, c.count_bin,
+            coef = c.count_bonus * bonus_scale(state.update, c.num_updates, c.count_bonus_decay_from)
+            counts, bonus = count_bonus(state.visit_counts, counted, coef, c.count_bin,
                                         traj.action if c.count_actions else None)
             traj, state = traj.replace(reward=env_reward + bonus), state.replace(visit_counts=counts)
         if state.reservoir is not None:   # this rollout's states join the past ones the KL bound holds on
