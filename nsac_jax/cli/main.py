@@ -208,7 +208,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "most --max-drop on them (the last kept policy that does is written), so the pruning does not "
                     "overfit its own episodes; 0: off. Not on an env with an exact return")
     pr.add_argument("--validation-seed", type=_int_at_least(0), default=None,
-                    help="seed of the validation episodes (default: --seed + 1)")
+                    help="seed of the validation episodes (None: --seed + 1)")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
