@@ -12,7 +12,9 @@ For every
 ``policy_seed*.json`` of ``--policies`` (default ``benchmarks/results/classic_control/<env>/``) it
 prunes with ``--max-drop`` = (the policy's return - the target), so the bound is the target (a
 policy already below it is pruned with drop 0), on ``--episodes`` episodes of seed 0, then
-measures the pruned policy on ``--holdout`` fresh episodes (seed 1), because pruning selects on
+measures the pruned policy on ``--holdout`` fresh episodes (seed 1; default 1,000: Acrobot's greedy
+returns have a std of 18-30 per episode, so 100 episodes' mean is good to about +-2-3, more than the
+policies' margin over the target), because pruning selects on
 the seed-0 episodes (HVAC: 1 one-year episode to prune on, 5 held out, by default). ``--validation N``
 adds ``nsac prune --validation-episodes N`` on episodes of seed 2: the pruned policy also loses at most
 the same drop there (early stopping along the removals; recorded per seed). On Blackjack every
@@ -24,12 +26,13 @@ tried one at a time before a seed stops). Writes
 second batch of policies, e.g. of another training variant, is kept beside the first). Rerunning
 skips a stored seed only when it pruned the same policy file (path and SHA-256 of its content, so
 a retrained policy saved to the same path is pruned again; rows stored before the hash was
-recorded count as another file) with the same ``--max-block``; rows
+recorded count as another file) with the same ``--max-block``, ``--candidates``, ``--validation``,
+``--episodes`` and ``--holdout`` (rows stored before the last two were recorded are pruned again); rows
 of another ``--policies`` folder are dropped. ``--target`` prunes down to another return bound
 (e.g. an HVAC batch of policies far above the env's target, down to the Table 1 NSAC cell, the
 compact-policy issue's bound), recorded per seed; a stored seed of another bound is pruned again.
 
-    .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 100] [--max-seeds N]
+    .venv/bin/python benchmarks/prune.py [--env CartPole-v1] [--episodes 100] [--holdout 1000] [--max-seeds N]
     .venv/bin/python benchmarks/prune.py --env Blackjack-v1 --policies benchmarks/results/policies/Blackjack-v1
     .venv/bin/python benchmarks/prune.py --env HVAC-5Zone-v0 --max-block 32 \
         --policies benchmarks/results/robustness/baseline/HVAC-5Zone-v0/seed0
@@ -93,6 +96,7 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "holdout_after": policy_return(result.policy, env, holdout, 1),
             "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
             "max_block": max_block, "target": target, "candidates": candidates, "validation": validation,
+            "episodes": episodes, "holdout": holdout,
             "validation_before": None if result.validation_bound is None else result.validation_bound + drop,
             "validation_after": result.validation_return}
 
@@ -122,7 +126,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="CartPole-v1", choices=sorted(TARGETS))
     ap.add_argument("--episodes", type=int, default=None, help="episodes to prune on (default 100; HVAC 1)")
-    ap.add_argument("--holdout", type=int, default=None, help="held-out episodes (default 100; HVAC 5)")
+    ap.add_argument("--holdout", type=int, default=None, help="held-out episodes (default 1000; HVAC 5)")
     ap.add_argument("--max-block", type=int, default=1, help="most rules removed per measurement (nsac prune --max-block)")
     ap.add_argument("--candidates", type=int, default=3, help="rules tried before a seed stops (nsac prune --candidates)")
     ap.add_argument("--validation", type=int, default=0,
@@ -142,7 +146,7 @@ def main() -> None:
     if args.tag and not re.fullmatch(r"[A-Za-z0-9_.-]+", args.tag):
         ap.exit(2, f"prune.py: --tag: letters, digits, '_', '.' and '-' only, got {args.tag!r}\n")
     target = TARGETS[args.env][0] if args.target is None else args.target
-    default_episodes, default_holdout = EPISODES.get(args.env, (100, 100))
+    default_episodes, default_holdout = EPISODES.get(args.env, (100, 1000))
     args.episodes, args.holdout = args.episodes or default_episodes, args.holdout or default_holdout
     out = RESULTS / "prune"
     name = batch_name(args.env, args.tag)
@@ -159,7 +163,8 @@ def main() -> None:
     rows = {seed: r for seed, r in rows.items() if seed in wanted and r["policy"] == repo_relative(wanted[seed])
             and r.get("policy_sha256") == file_sha256(wanted[seed])
             and r.get("max_block", 1) == args.max_block and r.get("target", TARGETS[args.env][0]) == target
-            and r.get("candidates", 3) == args.candidates and r.get("validation", 0) == args.validation}
+            and r.get("candidates", 3) == args.candidates and r.get("validation", 0) == args.validation
+            and (r.get("episodes"), r.get("holdout")) == (args.episodes, args.holdout)}
     for path in paths[:args.max_seeds]:
         seed = re.search(r"seed(\d+)", path.name).group(1)
         if seed in rows:
