@@ -284,3 +284,36 @@ def test_evaluation_stops_once_every_episode_ended_and_takes_no_step_when_disabl
     flags = jnp.array([True, False, True])
     batched = np.asarray(jax.jit(jax.vmap(lambda e: evaluate(key, env, params, lean, 6, 500, enabled=e)))(flags))
     np.testing.assert_array_equal(batched, np.stack([got, np.zeros(6), got]))
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dsdt"])
+def test_truncation_terminal_stops_the_bootstrap_at_a_time_limit(algo):
+    """A step truncated by the time limit bootstraps from V(s') by default and not with
+    ``truncation_terminal`` (the SYMPOL authors' GAE); terminated steps never do. Against
+    ``advantages.gae`` called with either terminal flag, on a rollout [S=3, E=2] with one
+    truncated and one terminated step."""
+    from nsac_jax.learning import advantages as adv_lib
+    from nsac_jax.learning.rollout import Transition
+
+    S, E = 3, 2
+    rng = np.random.default_rng(0)
+    values, next_values, reward = (jnp.asarray(rng.normal(size=(S, E)), jnp.float32) for _ in range(3))
+    terminated = jnp.array([[False, False], [False, True], [False, False]])
+    done = jnp.array([[False, False], [True, True], [False, False]])  # env 0 truncated at step 1
+    zeros = jnp.zeros((S, E, 2))
+    traj = Transition(obs=zeros, action=jnp.zeros((S, E), jnp.int32), log_probs=zeros, reward=reward,
+                      next_obs=zeros, terminated=terminated, done=done, mask=zeros > 0, next_mask=zeros > 0)
+    cls = ALGOS[algo].config_cls
+    assert "truncation_terminal" not in cls().to_dict()
+    with pytest.raises(ValueError, match="^truncation_terminal: expected true or false"):
+        cls(truncation_terminal=1)
+    for flag in (False, True):
+        config = cls(truncation_terminal=flag)
+        adv, targets = ALGOS[algo].make_trainer(config).advantages(traj, values, next_values)
+        want = adv_lib.gae(values, next_values, reward, done if flag else terminated, done, config.gamma,
+                           config.gae_lambda)
+        np.testing.assert_allclose(np.asarray(adv), np.asarray(want), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(targets), np.asarray(want + values), rtol=1e-6)
+        # at the truncated step: r + gamma V(s') - V(s) by default, r - V(s) with the flag
+        bootstrap = 0.0 if flag else config.gamma * float(next_values[1, 0])
+        assert float(adv[1, 0]) == pytest.approx(float(reward[1, 0]) + bootstrap - float(values[1, 0]), rel=1e-5)

@@ -62,7 +62,10 @@ class PPOConfig(NeuralConfig):
     ``init_seed`` -1: every seed draws its own actor and critic initialisation; ``>= 0``: every
     seed starts from one fixed initialisation drawn from ``init_seed`` (keys ``INIT_FOLD`` apart
     from every run key), and only its rollouts, minibatches and evaluation differ (the SYMPOL
-    authors' trainings share one initialisation; README, 'Tree policies')."""
+    authors' trainings share one initialisation; README, 'Tree policies').
+    ``truncation_terminal``: a step truncated by the time limit is not bootstrapped either, as if
+    the episode had ended there (the GAE of purejaxrl and of the SYMPOL authors' code, which see
+    gymnax's one ``done``); the default bootstraps it from the critic's value of the next state."""
 
     ZOO: ClassVar[dict[str, dict[str, Any]]] = {
         "CartPole-v1": dict(num_envs=8, rollout_steps=32, minibatch_size=256, num_epochs=20, gamma=0.98,
@@ -97,6 +100,7 @@ class PPOConfig(NeuralConfig):
     normalize_advantages: bool = True
     hidden: tuple[int, ...] = (64, 64)
     init_seed: int = omit_at_default(-1)
+    truncation_terminal: bool = omit_at_default(False)
 
     @property
     def num_minibatches(self) -> int:
@@ -115,6 +119,7 @@ class PPOConfig(NeuralConfig):
         check_choice("lr_schedule", self.lr_schedule, SCHEDULES)
         check_choice("clip_schedule", self.clip_schedule, SCHEDULES)
         check_bool("normalize_advantages", self.normalize_advantages)
+        check_bool("truncation_terminal", self.truncation_terminal)
         check_hidden("hidden", self.hidden)
         check_int("init_seed", self.init_seed, -1, 2**31 - 1)
         return self
@@ -224,6 +229,14 @@ class PPOTrainer(BaselineTrainer):
 
         return loss_fn
 
+    def advantages(self, traj, values: jax.Array, next_values: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """GAE(``gae_lambda``) advantages and critic targets [S, E] of a rollout ``traj`` [S, E]
+        with the critic's ``values`` and ``next_values`` [S, E]; a truncated step bootstraps
+        unless ``truncation_terminal``."""
+        c = self.config
+        terminal = traj.done if c.truncation_terminal else traj.terminated
+        return adv_lib.advantages("gae", values, next_values, traj.reward, terminal, traj.done, c.gamma, c.gae_lambda)
+
     def update(self, state: PPOState, shape: RolloutShape | None = None):
         c = self.config
         shape = shape or self.shape
@@ -235,8 +248,7 @@ class PPOTrainer(BaselineTrainer):
         obs = inputs(traj.obs)
         values = self.critic.apply(critic_params, obs)
         next_values = self.critic.apply(critic_params, inputs(traj.next_obs))
-        adv, targets = adv_lib.advantages("gae", values, next_values, traj.reward, traj.terminated, traj.done,
-                                          c.gamma, c.gae_lambda)
+        adv, targets = self.advantages(traj, values, next_values)
         n = c.num_envs * shape.rollout_steps
         old_logp = jnp.take_along_axis(traj.log_probs, traj.action[..., None], axis=-1)[..., 0]
         data = (obs.reshape(n, self.obs_dim), traj.action.reshape(n), old_logp.reshape(n),
