@@ -97,7 +97,7 @@ def prune_seed(path: Path, env: str, episodes: int, holdout: int, out: Path, max
             "removed": sum(len(step.removed) for step in result.steps), "measurements_kept": len(result.steps),
             "max_block": max_block, "target": target, "candidates": candidates, "validation": validation,
             "episodes": episodes, "holdout": holdout,
-            "validation_before": None if result.validation_bound is None else result.validation_bound + drop,
+            "validation_before": result.validation_original,
             "validation_after": result.validation_return}
 
 
@@ -106,6 +106,9 @@ def table(env: str, rows: dict, episodes: int, holdout: int, target: float) -> s
     exact = envs.spec(env).has_exact_return
     d = 4 if exact else 2  # decimals of a return
     how = "the exact expected return" if exact else f"{episodes} greedy episodes of seed 0, held out: {holdout} of seed 1"
+    validation = {r.get("validation", 0) for r in rows.values()}
+    if validation != {0}:
+        how += f"; validation episodes of seed {VALIDATION_SEED}: {', '.join(map(str, sorted(validation)))}"
     lines = [f"# nsac prune on {env} (bound = target {target:.{d}f}; returns: {how})", "",
              "| seed | parameters before | after | return before | after | held-out before | after |", "|---|---|---|---|---|---|---|"]
     for seed, r in sorted(rows.items(), key=lambda kv: int(kv[0])):

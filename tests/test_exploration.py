@@ -149,7 +149,9 @@ def test_count_fields_are_validated():
         with pytest.raises(ValueError, match=r"^count_bonus_decay_from: expected a number in \[0.0, 1.0\]"):
             make_trainer(NSACConfig(count_bonus_decay_from=bad))
     assert "count_bonus_decay_from" not in NSACConfig().to_dict()  # stored cells' settings stay comparable
-    assert NSACConfig(count_bonus_decay_from=0.5).to_dict()["count_bonus_decay_from"] == 0.5
+    assert NSACConfig(count_bonus=1.0, count_bonus_decay_from=0.5).to_dict()["count_bonus_decay_from"] == 0.5
+    with pytest.raises(ValueError, match="^count_bonus_decay_from: anneals the count bonus; set count_bonus > 0"):
+        make_trainer(NSACConfig(count_bonus_decay_from=0.5))
     with pytest.raises(ValueError, match="count_actions"):
         make_trainer(NSACConfig(count_actions=True))
     with pytest.raises(ValueError, match="count_actions"):

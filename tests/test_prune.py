@@ -127,6 +127,14 @@ def test_prune_refuses_bad_arguments(tmp_path, capsys):
     assert err.count("\n") == 1 and "--validation-episodes" in err
     with pytest.raises(ValueError, match="^validation_episodes: "):
         prune_policy(_blackjack_policy([]), "Blackjack-v1", validation_episodes=10)
+    with pytest.raises(ValueError, match="^validation_seed: the validation episodes must not be the pruning episodes"):
+        prune_policy(_policy(), ENV, seed=3, validation_episodes=2, validation_seed=3)
+    for argv, word in ((["--validation-seed", "5"], "--validation-seed: only with --validation-episodes"),
+                       (["--validation-episodes", "4", "--seed", "3", "--validation-seed", "3"],
+                        "--validation-seed: the validation episodes must not be the pruning episodes")):
+        assert cli.main(["prune", "--policy", path, "--env", ENV, *argv, "--out", str(tmp_path / "o.json")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and word in err
 
 
 def _blackjack_policy(extra: list[Rule]) -> RulePolicy:

@@ -208,7 +208,8 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "most --max-drop on them (the last kept policy that does is written), so the pruning does not "
                     "overfit its own episodes; 0: off. Not on an env with an exact return")
     pr.add_argument("--validation-seed", type=_int_at_least(0), default=None,
-                    help="seed of the validation episodes (None: --seed + 1)")
+                    help="seed of the validation episodes, not --seed (None: --seed + 2, so that --seed + 1 "
+                    "stays free for a held-out `nsac eval`)")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
@@ -385,6 +386,11 @@ def cmd_prune(args) -> None:
     from nsac_jax.util.files import write_text_atomic
 
     policy = _load_policy(args.policy)
+    if args.validation_seed is not None and not args.validation_episodes:
+        raise UsageError("--validation-seed: only with --validation-episodes N > 0")
+    if args.validation_seed is not None and args.validation_seed == args.seed:
+        raise UsageError(f"--validation-seed: the validation episodes must not be the pruning episodes; expected a "
+                         f"seed other than --seed {args.seed}")
     if args.validation_episodes and checked_spec(policy, args.env).has_exact_return:
         raise UsageError(f"--validation-episodes: {args.env} has an exact return, which cannot overfit episodes; "
                          "leave it at 0")

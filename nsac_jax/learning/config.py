@@ -215,6 +215,9 @@ class NSACConfig(ConfigBase):
                              f"half; expected an even num_envs >= 2, got {self.num_envs}")
         if self.intercept and self.init_policy:
             raise ValueError("intercept: the actor starts from init_policy's rules; give one or the other")
+        if self.count_bonus_decay_from < 1 and not self.count_bonus:
+            raise ValueError("count_bonus_decay_from: anneals the count bonus; set count_bonus > 0 with it, or "
+                             "count_bonus_decay_from = 1")
         if self.count_actions and not self.count_bonus:
             raise ValueError("count_actions: counts (state, action) pairs for the count bonus; set count_bonus > 0 with it, "
                              "or count_actions = false")

@@ -37,7 +37,7 @@ def cell_bucket(obs: jax.Array, bin_width: float, buckets: int, actions: jax.Arr
     return (fnv1a(codes) % jnp.uint32(buckets)).astype(jnp.int32)
 
 
-def count_bonus(counts: jax.Array, obs: jax.Array, coef: float, bin_width: float,
+def count_bonus(counts: jax.Array, obs: jax.Array, coef: float | jax.Array, bin_width: float,
                 actions: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Add the rollout's cells (or (cell, action) pairs) to the counts, then their bonus.
 
@@ -56,5 +56,5 @@ def bonus_scale(update: jax.Array, num_updates: int, decay_from: float) -> jax.A
     ``decay_from = 1``."""
     if decay_from >= 1.0:
         return jnp.ones((), jnp.float32)
-    left = 1.0 - (update + 1) / num_updates
+    left = (num_updates - 1 - update) / num_updates  # one rounding: 1 - (update + 1) / n loses digits near 1
     return jnp.clip(left / (1.0 - decay_from), 0.0, 1.0).astype(jnp.float32)

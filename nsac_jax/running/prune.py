@@ -31,8 +31,8 @@ return); if that measurement fell below the bound the previous kept policy is
 taken instead, so the result never scores below it. Its rules and explanations are exact for the new policy (they are its own rules).
 
 Every kept removal is chosen on the same episodes, so a long chain of removals drifts onto the
-policies that happen to score well there (Acrobot: pruned to 10 parameters above -85 on the pruning
-episodes, -87.4 on fresh ones). With ``validation_episodes`` the written policy must also lose at
+policies that happen to score well there (Acrobot, 100 pruning episodes: 10 parameters above -85
+there, -85.8 on 1,000 fresh ones, 3 of 10 seeds above -85). With ``validation_episodes`` the written policy must also lose at
 most ``max_drop`` against the original on that many other episodes (seed ``validation_seed``),
 which take no part in choosing the removals: the last kept policy within the bound on both is
 written (early stopping along the chain of removals).
@@ -41,7 +41,6 @@ written (early stopping along the chain of removals).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -79,7 +78,7 @@ class PruneResult:
     """The pruned policy (canonical form) with its measured return, the original's, the bound
     (original return - max_drop), the kept removals in order, how returns were measured
     (``"exact"`` or ``"<N> episodes"``), and the written policy's greedy return on the validation
-    episodes with its bound there (the original's return there - max_drop; both None without
+    episodes, the original's, and the bound there (the original's - max_drop; all None without
     them)."""
 
     policy: RulePolicy
@@ -89,6 +88,7 @@ class PruneResult:
     steps: tuple[PruneStep, ...]
     evaluation: str
     validation_return: float | None = None
+    validation_original: float | None = None
     validation_bound: float | None = None
 
 
@@ -136,7 +136,7 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     the refit use ``num_states`` states the original visits (half sampled, half greedy); up to
     ``max_block`` rules go in one measurement (module docstring); with ``validation_episodes`` the
     written policy also loses at most ``max_drop`` on that many episodes of ``validation_seed``
-    (default ``seed + 1``; module docstring). Raises
+    (default ``seed + 2``, so that ``seed + 1`` stays free for a held-out check; module docstring). Raises
     ``ValueError`` naming a bad argument, ``UsageError`` for an env the policy does not fit."""
     if isinstance(max_drop, bool) or not isinstance(max_drop, (int, float)) or not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"max_drop: expected a finite number >= 0, got {max_drop!r}")
@@ -145,9 +145,12 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
                              ("validation_episodes", validation_episodes, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-    validation_seed = seed + 1 if validation_seed is None else validation_seed
+    validation_seed = seed + 2 if validation_seed is None else validation_seed
     if isinstance(validation_seed, bool) or not isinstance(validation_seed, int) or validation_seed < 0:
         raise ValueError(f"validation_seed: expected an integer >= 0, got {validation_seed!r}")
+    if validation_episodes and validation_seed == seed:
+        raise ValueError(f"validation_seed: the validation episodes must not be the pruning episodes; expected a seed "
+                         f"other than seed = {seed}")
     log = log or (lambda _: None)
     exact = checked_spec(policy, env_id).has_exact_return if exact is None else exact
     if exact and validation_episodes:
@@ -180,11 +183,12 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     def refit(weights, rule_mask):
         return fit(weights, rule_mask, outputs, jnp.asarray(target_probs))
 
-    @functools.partial(jax.jit, static_argnums=3)
-    def rollout_return(weights, rule_mask, key, num_episodes):
+    @jax.jit
+    def rollout_return(weights, rule_mask):
         ens = ensemble.replace(weights=weights, rule_mask=rule_mask)
-        return jnp.mean(evaluate(key, env, env_params, lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask),
-                                 num_episodes, limit, policy.action_mask))
+        return jnp.mean(evaluate(jax.random.key(seed), env, env_params,
+                                 lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask), episodes, limit,
+                                 policy.action_mask))
 
     greedy_on = jax.jit(lambda weights, rule_mask, obs: rules_lib.greedy_actions(
         ensemble.replace(weights=weights, rule_mask=rule_mask), obs))
@@ -192,16 +196,7 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     def greedy_return(weights, rule_mask) -> float:
         if exact:
             return env.exact_return(env_params, lambda obs: greedy_on(weights, rule_mask, obs))
-        return float(rollout_return(weights, rule_mask, jax.random.key(seed), episodes))
-
-    def validated(weights, keep) -> bool:
-        """Whether the kept policy meets the bound on the validation episodes (always, without
-        them); the quick check on the padded ensemble, before the written policy's own."""
-        if not validation_episodes:
-            return True
-        mask = jnp.asarray(pattern & keep[None, :])
-        return float(rollout_return(jnp.asarray(weights), mask, jax.random.key(validation_seed),
-                                    validation_episodes)) >= validation_bound
+        return float(rollout_return(weights, rule_mask))
 
     def as_policy(weights: np.ndarray, keep: np.ndarray) -> RulePolicy:
         kept = [SharedRule(r.conditions, tuple(float(w) for w in weights[:, k])) for k, r in enumerate(rules) if keep[k]]
@@ -255,16 +250,16 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
             break
         block = min(2, max_block)
     for weights, keep in reversed(kept_states):  # re-measure what is written, as `nsac eval` does
-        pruned, below = as_policy(weights, keep), "on the validation episodes"
-        if validated(weights, keep):
+        pruned = as_policy(weights, keep)
+        held = policy_return(pruned, env_id, validation_episodes, validation_seed) if validation_episodes else None
+        if held is None or held >= validation_bound:
             measured = policy_return(pruned, env_id, episodes, seed, exact)
-            held = policy_return(pruned, env_id, validation_episodes, validation_seed) if validation_episodes else None
-            if measured >= bound and (held is None or held >= validation_bound):
+            if measured >= bound:
                 return PruneResult(pruned, measured, original_return, bound, tuple(steps), evaluation, held,
-                                   validation_bound)
-            below = "measured as nsac eval does" if measured < bound else below
+                                   validation_original, validation_bound)
+        below = "on the validation episodes" if held is not None and held < validation_bound else "measured as nsac eval does"
         steps = steps[:-1]
         log(f"the last kept policy ({pruned.complexity()['parameters']} parameters) is below the bound {below}: "
             "stepping back")
     return PruneResult(policy, original_return, original_return, bound, (), evaluation, validation_original,
-                       validation_bound)
+                       validation_original, validation_bound)
