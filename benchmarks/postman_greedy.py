@@ -1,15 +1,21 @@
-"""Why a rule policy's greedy return on masked Postman-v0 is far below its sampled return: cycles.
+"""Where a rule policy's greedy return on Postman falls short of the optimum: cycles, wasted actions, routes.
 
 Postman is deterministic and its observation is a function of (postman cell, letter statuses) on
 an episode's layout, so a greedy (deterministic) policy that meets the same (cell, statuses) twice
 in an episode repeats the same loop until the time limit. This script runs each policy file's
-greedy and sampled (softmax) policy on the same episodes (reset keys ``PRNGKey(i)``, i < episodes),
-with the env's action mask (Postman-v0 or Postman-Fixed-v0, the file's env), and counts per policy:
+greedy and sampled (softmax) policy on the same episodes (reset keys ``PRNGKey(i)``, i < episodes)
+of the file's env (Postman-v0 or Postman-Fixed-v0), with the env's action mask where the policy was
+trained with it (its file says so) and every action legal where not, and counts per policy:
 
 - the greedy and sampled mean returns;
 - the episodes whose greedy run revisits a (cell, statuses) state before it ends (a cycle), and
   their mean return;
-- the greedy steps whose top legal logit is tied (where the tie rule, lowest index, decides).
+- the greedy steps whose top legal logit is tied (where the tie rule, lowest index, decides);
+- the greedy run's wasted actions: pickups and dropoffs that fail (-10 each) and moves into the
+  grid's edge (the cell does not change, -1);
+- the greedy episodes that deliver every letter, and their mean gap to those episodes' optimum.
+  Such an episode's return is ``20 L`` minus its steps minus 9 per failed action, so where it wastes
+  no action the gap is the extra length of its route alone.
 
     python benchmarks/postman_greedy.py [--policies FILE...] [--episodes 100]
 
@@ -59,15 +65,16 @@ def start_states(params: postman.EnvParams, episodes: int) -> postman.EnvState:
 def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
         rng: np.random.Generator) -> dict:
     """One episode of ``policy`` (greedy or sampled from ``rng``) from each start state [E], with the
-    action mask -> returns [E], cycled [E] bool, and the greedy steps with a tied top logit and all
-    greedy steps (0 when sampled)."""
+    action mask if the policy was trained with it -> returns [E], cycled [E] bool, delivered [E] bool
+    (every letter), failed pickups and dropoffs, moves into the edge, and the greedy steps with a
+    tied top logit and all greedy steps (0 when sampled)."""
     episodes = state.status.shape[0]
     obs, mask = _observe(state, params)
     returns = np.zeros(episodes)
     active = np.ones(episodes, bool)
     cycled = np.zeros(episodes, bool)
     seen = [set() for _ in range(episodes)]
-    tied = steps = 0
+    tied = steps = failed = edge = 0
     cells = params.grid_size * params.grid_size
     for _ in range(params.max_steps):
         key = (np.asarray(state.pos) @ np.array([params.grid_size, 1])
@@ -76,6 +83,8 @@ def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, 
             cycled[i] |= key[i] in seen[i]
             seen[i].add(key[i])
         legal = np.asarray(mask)
+        if not policy.action_mask:  # trained without masks: every action is legal, as in training
+            legal = np.ones_like(legal)
         if greedy:
             logits = policy.masked_logits(np.asarray(obs), legal)
             tied += int(np.sum(((logits >= logits.max(axis=1, keepdims=True)).sum(axis=1) > 1) & active))
@@ -83,12 +92,17 @@ def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, 
             action = policy.act(np.asarray(obs), legal)
         else:
             action = policy.sample(np.asarray(obs), rng, legal)
+        before = np.asarray(state.pos)
         state, reward, done, obs, mask = _step(state, jnp.asarray(action, jnp.int32), params)
+        failed += int(np.sum((np.asarray(reward) == -10) & active))
+        edge += int(np.sum((action < postman.PICKUP) & np.all(np.asarray(state.pos) == before, axis=1) & active))
         returns += np.where(active, np.asarray(reward), 0.0)
         active &= ~np.asarray(done)
         if not active.any():
             break
-    return {"returns": returns, "cycled": cycled, "tied": tied, "steps": steps}
+    delivered = np.all(np.asarray(state.status) == postman.DELIVERED, axis=1)
+    return {"returns": returns, "cycled": cycled, "delivered": delivered, "failed": failed, "edge": edge,
+            "tied": tied, "steps": steps}
 
 
 def measure(path: Path, episodes: int) -> dict:
@@ -98,15 +112,19 @@ def measure(path: Path, episodes: int) -> dict:
     state = start_states(params, episodes)
     greedy = run(policy, params, state, True, np.random.default_rng(0))
     sampled = run(policy, params, state, False, np.random.default_rng(0))
-    cycles = greedy["cycled"]
+    cycles, delivered = greedy["cycled"], greedy["delivered"]
+    optimal = np.asarray(postman.optimal_values(params, state))
     return {
-        "policy": repo_relative(path), "env": policy.env, "episodes": episodes,
-        "optimal_return": float(jnp.mean(postman.optimal_values(params, state))),
+        "policy": repo_relative(path), "env": policy.env, "episodes": episodes, "masked": policy.action_mask,
+        "optimal_return": float(optimal.mean()),
         "greedy_return": float(greedy["returns"].mean()), "sampled_return": float(sampled["returns"].mean()),
         "greedy_cycle_episodes": int(cycles.sum()),
         "greedy_cycle_return": float(greedy["returns"][cycles].mean()) if cycles.any() else None,
         "greedy_no_cycle_return": float(greedy["returns"][~cycles].mean()) if (~cycles).any() else None,
         "greedy_tied_steps": greedy["tied"], "greedy_steps": greedy["steps"],
+        "greedy_failed_actions": greedy["failed"], "greedy_edge_moves": greedy["edge"],
+        "greedy_delivered_episodes": int(delivered.sum()),
+        "greedy_delivered_gap": float((optimal - greedy["returns"])[delivered].mean()) if delivered.any() else None,
     }
 
 
@@ -115,29 +133,37 @@ def _fmt(value: float | None) -> str:
 
 
 def report(rows: list[dict]) -> str:
-    lines = ["# Postman: greedy cycles of NSAC policies", "",
+    lines = ["# Postman: where the greedy NSAC policies fall short", "",
              "Generated by `benchmarks/postman_greedy.py`: the greedy and sampled policy of each file on the same "
-             f"{rows[0]['episodes']} episodes (reset keys 0..{rows[0]['episodes'] - 1}), with the action mask; "
+             f"{rows[0]['episodes']} episodes (reset keys 0..{rows[0]['episodes'] - 1}), with the action mask where "
+             "the policy was trained with it (masked: yes), every action legal where not; "
              "optimal: the exact optimal return of those episodes (`envs.postman.optimal_values`). A cycle: the "
-             "greedy run meets the same (cell, letter statuses) twice, so it repeats that loop until the time limit.",
-             "", "| policy | env | optimal | greedy | sampled | greedy episodes with a cycle | their greedy return | "
-             "greedy return without a cycle | greedy steps with a tied top logit |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "greedy run meets the same (cell, letter statuses) twice, so it repeats that loop until the time limit. "
+             "Wasted: failed pickups and dropoffs (-10 each), moves into the edge. Delivered: greedy episodes that "
+             "deliver every letter, and their mean gap to the optimum (without wasted actions: extra route length).",
+             "", "| policy | env | masked | optimal | greedy | sampled | greedy episodes with a cycle | their greedy "
+             "return | greedy return without a cycle | greedy steps with a tied top logit | failed pickups and "
+             "dropoffs | edge moves | delivered | their gap to the optimum |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         f = _fmt
-        lines.append(f"| `{r['policy']}` | {r['env']} | {f(r['optimal_return'])} | {f(r['greedy_return'])} | "
-                     f"{f(r['sampled_return'])} | "
+        lines.append(f"| `{r['policy']}` | {r['env']} | {'yes' if r['masked'] else 'no'} | {f(r['optimal_return'])} | "
+                     f"{f(r['greedy_return'])} | {f(r['sampled_return'])} | "
                      f"{r['greedy_cycle_episodes']} / {r['episodes']} | {f(r['greedy_cycle_return'])} | "
-                     f"{f(r['greedy_no_cycle_return'])} | {r['greedy_tied_steps']} / {r['greedy_steps']} |")
+                     f"{f(r['greedy_no_cycle_return'])} | {r['greedy_tied_steps']} / {r['greedy_steps']} | "
+                     f"{r['greedy_failed_actions']} | {r['greedy_edge_moves']} | "
+                     f"{r['greedy_delivered_episodes']} / {r['episodes']} | {f(r['greedy_delivered_gap'])} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = OneLineParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--policies", nargs="+", type=Path, default=DEFAULT_POLICIES,
-                        help="NSAC policy files of masked Postman-v0 (default: results/policies/Postman-v0_masked)")
+                        help="NSAC policy files of Postman-v0 or Postman-Fixed-v0 (default: "
+                             "results/policies/Postman-v0_masked)")
     parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "postman_greedy.json")
+    parser.add_argument("--out", type=Path, default=RESULTS / "postman_greedy.json",
+                        help="JSON file of the figures; the table goes beside it as .md")
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes: expected an integer >= 1, got {args.episodes}")

@@ -12,8 +12,8 @@ from nsac_jax.core.rule_text import Condition, Rule
 from nsac_jax.policies.policy import RulePolicy
 
 
-def _policy(actions) -> RulePolicy:
-    return RulePolicy("Postman-v0", postman.feature_names(3), postman.ACTION_NAMES, actions, action_mask=True)
+def _policy(actions, action_mask: bool = True) -> RulePolicy:
+    return RulePolicy("Postman-v0", postman.feature_names(3), postman.ACTION_NAMES, actions, action_mask=action_mask)
 
 
 # South everywhere, north on the bottom row (where south is masked): a two-cell loop from any start.
@@ -28,20 +28,33 @@ FETCHES = _policy([
 ])
 
 
-def _reference(policy: RulePolicy, state: postman.EnvState, params) -> tuple[float, bool]:
-    """One greedy episode, one state at a time: (return, whether a (cell, statuses) state recurred)."""
-    env, seen, total, cycled = postman.Postman(), set(), 0.0, False
+# South everywhere, trained without masks: from any start it walks into the bottom edge and stays.
+SOUTH = _policy([[Rule(1.0, ())], [], [], [], [], []], action_mask=False)
+# Picks up everywhere, without masks: every attempt off a waiting letter's cell fails (-10).
+PICKS = _policy([[], [], [], [], [Rule(1.0, ())], []], action_mask=False)
+
+
+def _reference(policy: RulePolicy, state: postman.EnvState, params) -> dict:
+    """One greedy episode, one state at a time, with the mask only for a policy trained with it:
+    its return, whether a (cell, statuses) state recurred, failed pickups and dropoffs, moves into
+    the edge, and whether every letter was delivered."""
+    env, seen, out = postman.Postman(), set(), {"total": 0.0, "cycled": False, "failed": 0, "edge": 0}
     for _ in range(params.max_steps):
         key = (tuple(np.asarray(state.pos)), tuple(np.asarray(state.status)))
-        cycled |= key in seen
+        out["cycled"] |= key in seen
         seen.add(key)
-        action = policy.act(np.asarray(env.get_obs(state)), np.asarray(postman.action_mask(state, params)))
+        mask = np.asarray(postman.action_mask(state, params)) if policy.action_mask else None
+        action = policy.act(np.asarray(env.get_obs(state)), mask)
+        before = tuple(np.asarray(state.pos))
         state, reward = postman.apply_action(state, jnp.int32(action), params)
         state = state.replace(time=state.time + 1)
-        total += float(reward)
+        out["total"] += float(reward)
+        out["failed"] += float(reward) == -10
+        out["edge"] += action < postman.PICKUP and tuple(np.asarray(state.pos)) == before
         if bool(env.is_terminated(state, params)):
             break
-    return total, cycled
+    out["delivered"] = bool(np.all(np.asarray(state.status) == postman.DELIVERED))
+    return out
 
 
 def test_a_two_cell_loop_is_counted_as_a_cycle_in_every_episode():
@@ -52,6 +65,23 @@ def test_a_two_cell_loop_is_counted_as_a_cycle_in_every_episode():
     out = postman_greedy.run(OSCILLATES, params, state, True, np.random.default_rng(0))
     assert out["cycled"].all() and np.all(out["returns"] == -params.max_steps)
     assert out["steps"] == 6 * params.max_steps and out["tied"] == 0
+    assert out["edge"] == 0 and out["failed"] == 0 and not out["delivered"].any()  # the mask keeps it off the edge
+
+
+def test_an_unmasked_policy_runs_without_the_mask_and_its_wasted_actions_are_counted():
+    """Trained without masks, south-everywhere walks into the bottom edge (the masked run would
+    turn north there) and pickup-everywhere fails wherever no waiting letter lies."""
+    from benchmarks import postman_greedy
+
+    _, params = envs.make("Postman-v0")
+    state = postman_greedy.start_states(params, 6)
+    rows = np.asarray(state.pos)[:, 0]
+    south = postman_greedy.run(SOUTH, params, state, True, np.random.default_rng(0))
+    assert south["edge"] == int(np.sum(params.max_steps - (params.grid_size - 1 - rows)))
+    assert south["failed"] == 0 and south["cycled"].all() and np.all(south["returns"] == -params.max_steps)
+    picks = postman_greedy.run(PICKS, params, state, True, np.random.default_rng(0))
+    on_a_letter = np.any(np.all(np.asarray(state.pickup) == np.asarray(state.pos)[:, None], axis=-1), axis=-1)
+    assert picks["failed"] == 6 * params.max_steps - int(on_a_letter.sum()) and picks["edge"] == 0
 
 
 @pytest.mark.slow
@@ -60,12 +90,15 @@ def test_batched_greedy_runs_match_the_one_state_reference():
 
     _, params = envs.make("Postman-v0")
     state = postman_greedy.start_states(params, 4)
-    for policy in (OSCILLATES, FETCHES):
+    for policy in (OSCILLATES, FETCHES, SOUTH, PICKS):
         out = postman_greedy.run(policy, params, state, True, np.random.default_rng(0))
+        refs = []
         for i in range(4):
             one = postman.EnvState(pos=state.pos[i], pickup=state.pickup[i], dest=state.dest[i],
                                    status=state.status[i], time=state.time[i])
-            total, cycled = _reference(policy, one, params)
-            assert out["returns"][i] == total and out["cycled"][i] == cycled
+            refs.append(_reference(policy, one, params))
+            assert out["returns"][i] == refs[-1]["total"] and out["cycled"][i] == refs[-1]["cycled"]
+            assert out["delivered"][i] == refs[-1]["delivered"]
+        assert out["failed"] == sum(r["failed"] for r in refs) and out["edge"] == sum(r["edge"] for r in refs)
     # the fetching policy delivers letter 0 and then loops: its return includes the +20
     assert np.all(postman_greedy.run(FETCHES, params, state, True, np.random.default_rng(0))["returns"] > -params.max_steps)
