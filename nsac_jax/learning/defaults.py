@@ -55,7 +55,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # +- 94.00 (8 seeds deliver, 32.02-37.97); without the bound -90.80 +- 124.76 (5 deliver).
     # On the saddle-free refit 10.66 +- 64.14 (9 deliver every letter); entropy_coef 0.01 on top
     # -39.36 +- 110.80 (7 deliver); count_bonus_decay_from 0.75 -14.40 +- 92.86 (7 seeds unchanged,
-    # a late deliverer lost). What the 9 lose is the route: each runs one fixed tour, no wasted action.
+    # a late deliverer lost); num_rules 24 -78.01 +- 111.64 (5 deliver). What the delivering seeds
+    # lose is the route: each runs one fixed tour, no wasted action.
     # The row also sets the masked runs (action_mask = true), Table 1's Postman-Fixed-v0/masked:
     # 37.36 +- 3.50, one seed at 26.92 (without the row: 38.16 +- 0.71, every seed >= 37.04).
     # Tried and not kept (2 seeds, without the bound): count_bonus 1 on states (150k) -200.00;
