@@ -82,9 +82,7 @@ def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, 
         for i in np.flatnonzero(active):
             cycled[i] |= key[i] in seen[i]
             seen[i].add(key[i])
-        legal = np.asarray(mask)
-        if not policy.action_mask:  # trained without masks: every action is legal, as in training
-            legal = np.ones_like(legal)
+        legal = np.asarray(mask) if policy.action_mask else None  # trained without masks: all legal, as in training
         if greedy:
             logits = policy.masked_logits(np.asarray(obs), legal)
             tied += int(np.sum(((logits >= logits.max(axis=1, keepdims=True)).sum(axis=1) > 1) & active))

@@ -140,14 +140,12 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     ``ValueError`` naming a bad argument, ``UsageError`` for an env the policy does not fit."""
     if isinstance(max_drop, bool) or not isinstance(max_drop, (int, float)) or not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"max_drop: expected a finite number >= 0, got {max_drop!r}")
+    validation_seed = seed + 2 if validation_seed is None else validation_seed
     for name, value, low in (("episodes", episodes, 1), ("num_states", num_states, 2), ("candidates", candidates, 1),
                              ("newton_steps", newton_steps, 1), ("max_block", max_block, 1),
-                             ("validation_episodes", validation_episodes, 0)):
+                             ("validation_episodes", validation_episodes, 0), ("validation_seed", validation_seed, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-    validation_seed = seed + 2 if validation_seed is None else validation_seed
-    if isinstance(validation_seed, bool) or not isinstance(validation_seed, int) or validation_seed < 0:
-        raise ValueError(f"validation_seed: expected an integer >= 0, got {validation_seed!r}")
     if validation_episodes and validation_seed == seed:
         raise ValueError(f"validation_seed: the validation episodes must not be the pruning episodes; expected a seed "
                          f"other than seed = {seed}")
