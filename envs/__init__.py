@@ -4,7 +4,18 @@ Each env module holds its own names; this file registers them (:mod:`envs.regist
 """
 
 from envs import blackjack, classic_control, hvac, postman
-from envs.registry import EnvSpec, family, is_known, list_envs, make, register, register_prefix, spec, unknown_message
+from envs.registry import (
+    EnvSpec,
+    family,
+    is_known,
+    list_envs,
+    make,
+    register,
+    register_prefix,
+    registration,
+    spec,
+    unknown_message,
+)
 
 register(
     "Blackjack-v1",
@@ -41,5 +52,5 @@ def _sinergym(env_id: str):
 
 register_prefix("sinergym:", _sinergym, host_bound=True, help="sinergym:<Sinergym env id>")
 
-__all__ = ["EnvSpec", "family", "is_known", "list_envs", "make", "register", "register_prefix", "spec",
+__all__ = ["EnvSpec", "family", "is_known", "list_envs", "make", "register", "register_prefix", "registration", "spec",
            "unknown_message"]

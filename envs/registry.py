@@ -91,6 +91,13 @@ def register(
     _gymnax_discrete_ids.cache_clear()
 
 
+def registration(env_id: str) -> Any:
+    """A hashable token of ``env_id``'s registration that changes when the id is registered again
+    (None for gymnax's own ids, whose definition is fixed): a cache of compiled functions of an env
+    keys on it, so a re-registered id is compiled afresh."""
+    return _REGISTRY.get(env_id)
+
+
 def register_prefix(prefix: str, resolve, host_bound: bool, help: str) -> None:
     """Resolve every id ``prefix + rest`` by ``resolve(rest) -> (env, env_params, feature_names,
     action_names)``, called once per id (the result is registered under the full id)."""

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -62,6 +63,13 @@ def test_eval_zero_episodes_gives_null_returns(tmp_path, tiny_flags):
     (["train", "--algo", "sarsa"], "sarsa"),
     (["train", "--total-steps", "ten"], "--total-steps"),
     (["rules", "--policy", "/nonexistent/policy.json"], "policy"),
+    # seeds past 32 bits would alias smaller ones (2**32 + 5 runs seed 5's stream) or overflow in jax
+    (["train", "--seed", str(2**32)], "--seed"),
+    (["train", "--seed", str(2**64)], "--seed"),
+    (["eval", "--policy", "p.json", "--env", "CartPole-v1", "--seed", str(2**32 + 5)], "--seed"),
+    (["prune", "--policy", "p.json", "--env", "CartPole-v1", "--out", "q.json", "--validation-episodes", "5",
+      "--validation-seed", str(2**32)], "--validation-seed"),
+    (["imitate", "--env", "HVAC-1Zone-v0", "--controller", "rbc", "--out", "q.json", "--seed", "-1"], "--seed"),
 ])
 def test_bad_input_exits_2_with_one_line(args, needle, capsys):
     assert main(args) == 2
@@ -131,6 +139,41 @@ def test_help_lists_flags_with_defaults():
                  "--warm-start-steps", "--config", "--eval-episodes", "--checkpoint-every", "--resume", "--devices", "--seed", "--out"):
         assert flag in result.stdout, flag
     assert "default" in result.stdout
+
+
+def test_seeds_outside_32_bits_are_refused_where_they_would_alias():
+    from nsac_jax.running.runner import seed_keys
+    from nsac_jax.util.seeds import MAX_SEED, check_seed
+
+    assert check_seed(MAX_SEED) == MAX_SEED and check_seed(np.int64(7)) == 7
+    for bad in (-1, MAX_SEED + 1, 2**32 + 5, 2**64, True, 1.0, "3"):
+        with pytest.raises(ValueError, match="base_seed: expected an integer in"):
+            seed_keys(bad, 2)
+    # the largest seed is a stream of its own, not seed 0's or 1's
+    assert not np.array_equal(jax.random.key_data(seed_keys(MAX_SEED, 1)), jax.random.key_data(seed_keys(0, 1)))
+
+
+def test_rule_policy_evaluation_compiles_once_per_env_and_shape_and_matches_a_fresh_rollout():
+    import envs
+    from nsac_jax.core.rule_text import Condition, Rule
+    from nsac_jax.core.rules import greedy_actions
+    from nsac_jax.learning.evaluate import episode_limit, evaluate
+    from nsac_jax.policies.policy import RulePolicy
+    from nsac_jax.running.runner import _cached_greedy_returns, evaluate_policy_file
+
+    spec = envs.spec("CartPole-v1")
+    env, params = envs.make("CartPole-v1")
+    before = _cached_greedy_returns._cache_size()
+    for seed in range(3):  # three policies of one shape (2 actions x 2 rules x 1 condition), other rules and weights
+        rng = np.random.default_rng(seed)
+        policy = RulePolicy("CartPole-v1", spec.feature_names, spec.action_names, [
+            [Rule(float(rng.normal()), (Condition(int(rng.integers(4)), "<=", float(rng.normal(scale=0.1))),))
+             for _ in range(2)] for _ in range(2)])
+        got = evaluate_policy_file(policy, "CartPole-v1", 7, seed)["return_mean"]
+        fresh = evaluate(jax.random.key(seed), env, params,
+                         lambda obs, mask, e=policy.ensemble: greedy_actions(e, obs, mask), 7, episode_limit(params))
+        assert got == float(np.mean(np.asarray(fresh, np.float64)))
+    assert _cached_greedy_returns._cache_size() == before + 1  # three policies of one shape: one compilation
 
 
 def test_eval_runs_a_policy_on_an_env_with_the_same_interface_and_refuses_others():

@@ -6,7 +6,7 @@ from __future__ import annotations
 from nsac_jax.util.errors import UsageError
 
 
-def add_parser(sub, int_at_least, formatter) -> None:
+def add_parser(sub, int_at_least, seed, formatter) -> None:
     """The ``imitate`` subcommand's flags on the ``nsac`` subparsers ``sub``."""
     m = sub.add_parser("imitate", help="fit a rule policy to a controller's actions on the states it visits",
                        formatter_class=formatter)
@@ -23,7 +23,7 @@ def add_parser(sub, int_at_least, formatter) -> None:
     m.add_argument("--num-envs", type=int_at_least(1), default=1, help="envs the controller runs in")
     m.add_argument("--steps", type=int_at_least(1), default=None, help="steps per env (default: the env's episode length)")
     m.add_argument("--max-states", type=int_at_least(1), default=8192, help="visited states (evenly spaced) the rules are fitted on")
-    m.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the controller's episodes")
+    m.add_argument("--seed", type=seed, default=0, help="seed of the controller's episodes")
 
 
 def cmd_imitate(args) -> None:

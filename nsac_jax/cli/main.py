@@ -13,6 +13,7 @@ import math
 import sys
 
 from nsac_jax.util.errors import UsageError
+from nsac_jax.util.seeds import MAX_SEED, check_seed
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,6 +39,14 @@ def _at_least(low, kind=int):
 
 def _int_at_least(low: int):
     return _at_least(low, int)
+
+
+def _seed(text):
+    """argparse type: a seed, an integer in [0, MAX_SEED] (``nsac_jax.util.seeds``)."""
+    try:
+        return check_seed(int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, {MAX_SEED}] (a 32-bit seed), got {text!r}") from None
 
 
 def _number_at_least(low: float):
@@ -144,7 +153,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     t.add_argument("--checkpoint-every", type=_int_at_least(0), default=0, help="save a checkpoint every U updates (0: never)")
     t.add_argument("--resume", default=None, help="continue the run saved in this folder")
     t.add_argument("--devices", type=_int_at_least(1), default=None, help="devices to shard seeds over; with fewer seeds than devices, each seed's envs are split over a device group (default: all local devices)")
-    t.add_argument("--seed", type=_int_at_least(0), default=0, help="base seed S0; seed i's stream depends on S0 and i only")
+    t.add_argument("--seed", type=_seed, default=0, help="base seed S0; seed i's stream depends on S0 and i only")
     t.add_argument("--out", default="runs/latest", help="output folder")
     t.add_argument("--tensorboard", default=None, metavar="DIR",
                    help="also write the training metrics as TensorBoard event files into DIR (needs tensorboardX)")
@@ -154,7 +163,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     e.add_argument("--policy", required=True, help="policy file (nsac-policy/1, nsac-tree/1 or nsac-qtable/1 JSON)")
     e.add_argument("--env", required=True, help="environment id")
     e.add_argument("--episodes", type=_int_at_least(1), default=100, help="episodes")
-    e.add_argument("--seed", type=_int_at_least(0), default=0, help="seed")
+    e.add_argument("--seed", type=_seed, default=0, help="seed")
     e.add_argument("--json", action="store_true", help="print JSON")
     _add_host_env_flags(e)
 
@@ -165,7 +174,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                    "rounded thresholds must decide exactly as the stored ones; also used by --plot")
     r.add_argument("--visited", type=_int_at_least(0), default=0, help="use this many states visited by the "
                    "stochastic policy in its env as the sample (0: none, but --plot without --states uses 2000)")
-    r.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the --visited episodes")
+    r.add_argument("--seed", type=_seed, default=0, help="seed of the --visited episodes")
     r.add_argument("--plot", default=None, help="also write region, contribution and (HVAC) setpoint plots to this folder")
     r.add_argument("--features", default=None, help="the two features of the region plot, e.g. position,velocity "
                    "(default: the two most used)")
@@ -197,7 +206,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "(the same episodes each time, as `nsac eval --episodes N --seed S`); on an env with an exact "
                     "return (Blackjack-v1) that is measured instead")
     pr.add_argument("--states", type=_int_at_least(2), default=4000, help="visited states for choosing rules and refitting")
-    pr.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the episodes and the visited states")
+    pr.add_argument("--seed", type=_seed, default=0, help="seed of the episodes and the visited states")
     pr.add_argument("--max-block", type=_int_at_least(1), default=1, help="most rules removed per return measurement: "
                     "the block doubles after a kept removal and halves after a rejected one (for policies of "
                     "hundreds of rules, whose one-rule-per-measurement pruning takes long)")
@@ -207,14 +216,14 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "--validation-seed, that take no part in choosing removals: the written policy must also lose at "
                     "most --max-drop on them (the last kept policy that does is written), so the pruning does not "
                     "overfit its own episodes; 0: off. Not on an env with an exact return")
-    pr.add_argument("--validation-seed", type=_int_at_least(0), default=None,
+    pr.add_argument("--validation-seed", type=_seed, default=None,
                     help="seed of the validation episodes, not --seed (None: --seed + 2, so that --seed + 1 "
                     "stays free for a held-out `nsac eval`)")
     pr.add_argument("--out", required=True, help="output policy file")
 
     from nsac_jax.cli.imitate import add_parser as add_imitate_parser
 
-    add_imitate_parser(sub, _int_at_least, _HelpFormatter)
+    add_imitate_parser(sub, _int_at_least, _seed, _HelpFormatter)
 
     s = sub.add_parser("sinergym", help="Sinergym/EnergyPlus worker environment")
     ssub = s.add_subparsers(dest="sinergym_command", required=True, parser_class=_Parser)

@@ -22,6 +22,7 @@ from nsac_jax.core import boosting, ogb, propositions
 from nsac_jax.core.rules import RuleEnsemble, empty_ensemble, greedy_actions
 from nsac_jax.learning.rollout import collect, reset_runner
 from nsac_jax.policies.policy import PolicyFormatError, RulePolicy, same_names
+from nsac_jax.util.seeds import seed_key
 
 Controller = Callable[[jax.Array], jax.Array]
 
@@ -140,7 +141,7 @@ def imitate(env_id: str, controller: Controller | str, num_rules: int = 12, max_
     if isinstance(controller, str):
         controller = controller_from_spec(controller, env_id)
     steps = episode_limit(envs.make(env_id)[1]) if steps is None else steps
-    x, actions = visited(env_id, controller, num_envs, steps, jax.random.key(seed))
+    x, actions = visited(env_id, controller, num_envs, steps, seed_key(seed))
     fit = np.unique(np.linspace(0, len(x) - 1, min(max_states, len(x))).round().astype(int))
     allowed = np.array([name not in exclude for name in spec.feature_names])
     ensemble = fit_imitation(x[fit], actions[fit], spec.num_actions, num_rules, max_conditions, num_thresholds, reg,

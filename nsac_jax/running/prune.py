@@ -56,6 +56,7 @@ from nsac_jax.policies.canonical import SharedRule
 from nsac_jax.policies.policy import RulePolicy
 from nsac_jax.running.runner import checked_spec, policy_return
 from nsac_jax.running.visited import visited_states
+from nsac_jax.util.seeds import MAX_SEED, check_seed, seed_key
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,14 +137,16 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     the refit use ``num_states`` states the original visits (half sampled, half greedy); up to
     ``max_block`` rules go in one measurement (module docstring); with ``validation_episodes`` the
     written policy also loses at most ``max_drop`` on that many episodes of ``validation_seed``
-    (default ``seed + 2``, so that ``seed + 1`` stays free for a held-out check; module docstring). Raises
+    (default ``seed + 2``, mod 2^32, so that ``seed + 1`` stays free for a held-out check; module docstring). Raises
     ``ValueError`` naming a bad argument, ``UsageError`` for an env the policy does not fit."""
     if isinstance(max_drop, bool) or not isinstance(max_drop, (int, float)) or not math.isfinite(max_drop) or max_drop < 0:
         raise ValueError(f"max_drop: expected a finite number >= 0, got {max_drop!r}")
-    validation_seed = seed + 2 if validation_seed is None else validation_seed
+    seed = check_seed(seed)
+    validation_seed = check_seed((seed + 2) % (MAX_SEED + 1) if validation_seed is None else validation_seed,
+                                 "validation_seed")
     for name, value, low in (("episodes", episodes, 1), ("num_states", num_states, 2), ("candidates", candidates, 1),
                              ("newton_steps", newton_steps, 1), ("max_block", max_block, 1),
-                             ("validation_episodes", validation_episodes, 0), ("validation_seed", validation_seed, 0)):
+                             ("validation_episodes", validation_episodes, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
     if validation_episodes and validation_seed == seed:
@@ -184,7 +187,7 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     @jax.jit
     def rollout_return(weights, rule_mask):
         ens = ensemble.replace(weights=weights, rule_mask=rule_mask)
-        return jnp.mean(evaluate(jax.random.key(seed), env, env_params,
+        return jnp.mean(evaluate(seed_key(seed), env, env_params,
                                  lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask), episodes, limit,
                                  policy.action_mask))
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import math
 import signal
@@ -35,13 +36,15 @@ from nsac_jax.running.learners import ALGOS
 from nsac_jax.running.progress import PROGRESS_LINES, Progress, TensorBoardWriter
 from nsac_jax.util.errors import UsageError
 from nsac_jax.util.files import write_bytes_atomic, write_json_atomic, write_text_atomic
+from nsac_jax.util.seeds import seed_key
 
 EVAL_FOLD = 10**6  # evaluation keys: fold_in(seed key, EVAL_FOLD)
 
 
 def seed_keys(base_seed: int, num_seeds: int) -> jax.Array:
-    """Seed i's key depends on the base seed and i only: ``fold_in(key(S0), i)``."""
-    base = jax.random.key(base_seed)
+    """Seed i's key depends on the base seed and i only: ``fold_in(key(S0), i)``; ``ValueError``
+    unless ``base_seed`` is in [0, ``MAX_SEED``] (:mod:`nsac_jax.util.seeds`)."""
+    base = seed_key(base_seed, "base_seed")
     return jnp.stack([jax.random.fold_in(base, i) for i in range(num_seeds)])
 
 
@@ -281,6 +284,22 @@ def checked_spec(policy, env_id: str) -> envs.EnvSpec:
     return spec
 
 
+def _greedy_returns(key: jax.Array, ensemble, env, params, episodes: int, masked: bool) -> jax.Array:
+    """Greedy returns [episodes] of a rule ensemble ([A, K, C]) on ``env``."""
+    return evaluate(key, env, params, lambda obs, mask: greedy_actions(ensemble, obs, mask), episodes,
+                    episode_limit(params), masked)
+
+
+@functools.partial(jax.jit, static_argnames=("env_id", "registration", "episodes", "masked"))
+def _cached_greedy_returns(key: jax.Array, ensemble, env_id: str, registration, episodes: int,
+                           masked: bool) -> jax.Array:
+    """``_greedy_returns`` on a jittable env, compiled once per env (``registration``: the id's
+    ``envs.registration`` token), episode count and ensemble shape (the rules and weights are
+    arguments, not constants), so that evaluating many policy files, or one policy many times as
+    pruning does, compiles once."""
+    return _greedy_returns(key, ensemble, *envs.make(env_id), episodes, masked)
+
+
 def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     """Greedy evaluation of a loaded policy (a ``RulePolicy``, jitted, or any object with numpy
     ``act(obs [M, d])``, such as a Q-table, stepped from the host) on ``env_id``. A policy made
@@ -289,14 +308,16 @@ def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     ``sinergym:Eplus-5zone-hot-discrete-v1``); the result then names ``policy_env``."""
     spec = checked_spec(policy, env_id)
     masked = bool(getattr(policy, "action_mask", False))
-    env, params = envs.make(env_id)
-    if isinstance(policy, RulePolicy):
-        ens = policy.ensemble
-        returns = jax.jit(lambda k: evaluate(
-            k, env, params, lambda obs, mask: greedy_actions(ens, obs, mask), episodes, episode_limit(params), masked
-        ))(jax.random.key(seed))
+    if isinstance(policy, RulePolicy) and not spec.host_bound:
+        returns = _cached_greedy_returns(seed_key(seed), policy.ensemble, env_id, envs.registration(env_id),
+                                         episodes, masked)
+    elif isinstance(policy, RulePolicy):  # a host-callback env: its workers live as long as this call
+        env, params = envs.make(env_id)
+        returns = jax.jit(lambda k, ens: _greedy_returns(k, ens, env, params, episodes, masked))(
+            seed_key(seed), policy.ensemble)
     else:
-        returns = evaluate_host_policy(jax.random.key(seed), env, params, policy.act, episodes, episode_limit(params),
+        env, params = envs.make(env_id)
+        returns = evaluate_host_policy(seed_key(seed), env, params, policy.act, episodes, episode_limit(params),
                                        masked)
     returns = np.asarray(returns, np.float64)
     result = {"env": env_id, "episodes": episodes, "return_mean": float(returns.mean()), "return_std": float(returns.std())}

@@ -11,6 +11,7 @@ import numpy as np
 
 from nsac_jax.core import rules as rules_lib
 from nsac_jax.learning.rollout import collect, reset_runner
+from nsac_jax.util.seeds import seed_key
 
 
 def visited_states(policy, env_id: str | None = None, num_states: int = 2000, num_envs: int = 8,
@@ -37,7 +38,7 @@ def visited_states(policy, env_id: str | None = None, num_states: int = 2000, nu
         _, transitions = collect(run_key, env, env_params, runner, act, steps)
         return transitions.obs.reshape(-1, transitions.obs.shape[-1])  # [steps * E, d]
 
-    states = np.asarray(run(jax.random.key(seed)), np.float32)[:num_states]
+    states = np.asarray(run(seed_key(seed)), np.float32)[:num_states]
     if states.shape[1] != len(policy.feature_names):
         raise ValueError(f"env {env_id or policy.env!r} has {states.shape[1]} features, the policy {len(policy.feature_names)}")
     return states
