@@ -52,15 +52,14 @@ LOSS = policy_gradient_loss(kl_coef=0.5, entropy_coef=0.01)
 
 def synthetic_batch(key: jax.Array, n: int, d: int, num_actions: int, num_thresholds: int) -> boosting.Batch:
     """Random states x [n, d], actions, advantages and behaviour log-probs [n, A], every action
-    legal, quantile thresholds; x sorted once, as the actor's batch is."""
+    legal, quantile thresholds; the candidates' extents built once, as the actor's batch has them."""
     kx, ka, kadv, kp = jax.random.split(key, 4)
     x = jax.random.normal(kx, (n, d))
     old = jax.nn.log_softmax(jax.random.normal(kp, (n, num_actions)))
     targets = (jax.random.randint(ka, (n,), 0, num_actions), jax.random.normal(kadv, (n,)), old,
                jnp.ones((n, num_actions), bool))
-    ordered = ogb.sort_batch(x)
-    props = propositions.quantile_thresholds(x, num_thresholds, sorted_columns=ordered.sorted_x)
-    return boosting.Batch(x, targets, jnp.full(n, 1.0 / n), props, ordered)
+    props = propositions.quantile_thresholds(x, num_thresholds)
+    return boosting.Batch(x, targets, jnp.full(n, 1.0 / n), props, ogb.candidate_extents(x, props))
 
 
 def prepare_boost_step(point: dict):

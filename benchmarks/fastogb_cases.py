@@ -27,3 +27,73 @@ def fastogb_fit(x, y, loss: str, num_rules: int, reg: float):
     )
     model.fit(x, y)
     return model
+
+
+def ensemble_extents(ensemble, x: np.ndarray) -> np.ndarray:
+    """Rule outputs [n, K] (bool) of a single-output ensemble ([1, K, C] arrays, e.g. a
+    ``RuleModel.ensemble``), evaluated in numpy float64."""
+    f, t, s, cm = (np.asarray(a)[0] for a in (ensemble.features, ensemble.thresholds, ensemble.signs,
+                                              ensemble.cond_mask))
+    tests = s[None] * x[:, f] <= s[None] * t[None]  # [n, K, C]
+    return np.all(tests | ~cm[None], axis=-1) & np.asarray(ensemble.rule_mask)[0][None]
+
+
+def fastogb_extents(model, x: np.ndarray) -> np.ndarray:
+    """Rule outputs [n, K] (bool) of a fitted fastogb model."""
+    columns = []
+    for rule in model.rules_:
+        holds = np.ones(x.shape[0], bool)
+        for p in rule.q.props:
+            v = x[:, p.column_index]
+            c = float(p.constraint.value)
+            holds &= (v <= c) if p.constraint.op == "<=" else (v >= c)
+        columns.append(holds)
+    return np.stack(columns, 1)
+
+
+def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.ndarray:
+    """Per-sample gradient [n] of the loss at the exact refit of rule outputs q [n, k] (float64
+    Newton on ``sum_i l_i + (reg/2)||w||^2``, the fit's objective)."""
+    w = np.zeros(q.shape[1])
+    for _ in range(100):
+        s = q @ w
+        if loss == "squared":
+            d1, d2 = 2.0 * (s - y), np.full_like(s, 2.0)
+        else:
+            p = 1.0 / (1.0 + np.exp(y * s))  # sigmoid(-y s)
+            d1, d2 = -y * p, p * (1.0 - p)
+        grad = q.T @ d1 + reg * w
+        step = np.linalg.solve(q.T @ (q * d2[:, None]) + reg * np.eye(q.shape[1]), grad)
+        w = w - step
+        if np.max(np.abs(step)) < 1e-14:
+            break
+    s = q @ w
+    return 2.0 * (s - y) if loss == "squared" else -y / (1.0 + np.exp(y * s))
+
+
+def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.ndarray, loss: str, reg: float,
+                 eps: float = 1e-4) -> dict | None:
+    """Where two greedy OGB paths (rule outputs [n, K], 0/1) part, and the objective of each
+    side's rule there, computed in float64 numpy from their common prefix.
+
+    The first ``k`` whose extents differ is the parting: -> ``{"rule": k, "ours": objective,
+    "reference": objective, "relative_gap": (reference - ours) / reference}``, or None where every
+    rule is the same. Two valid greedy paths part only at a tie, a relative gap at rounding level:
+    typically two extents that differ by a vector in the span of the earlier rules (the same
+    objective; with ``reg`` > 0 not the same refit, so the later rules may differ too)."""
+    ours, ref = np.asarray(x_extents_ours, float), np.asarray(x_extents_ref, float)
+    for k in range(ours.shape[1]):
+        if np.array_equal(ours[:, k], ref[:, k]):
+            continue
+        prefix = ref[:, :k]
+        g = _refit_gradient(prefix, y, loss, reg)
+        basis = np.linalg.qr(prefix)[0] if k else np.zeros((len(y), 0))
+        g_perp = g - basis @ (basis.T @ g)
+
+        def objective(q):
+            q_perp = q - basis @ (basis.T @ q)
+            return float(abs(g_perp @ q) / (np.sqrt(q_perp @ q_perp) + eps))
+
+        mine, theirs = objective(ours[:, k]), objective(ref[:, k])
+        return {"rule": k, "ours": mine, "reference": theirs, "relative_gap": (theirs - mine) / theirs}
+    return None

@@ -1,19 +1,23 @@
 """Supervised OGB: ``fit_rule_ensemble`` against the OGB authors' package fastogb.
 
-Same data (``tests/fastogb_cases.make_data``), same settings on both sides: 12 rules, greedy
+Same data (``benchmarks/fastogb_cases.make_data``), same settings on both sides: 12 rules, greedy
 search, reg 1, epsilon 1e-4, the qcut propositions, float64, and no practical depth limit
 (fastogb's greedy search has none; ours gets ``--max-conditions 16``).
 
 1. Single fits, n = 2,000 / 5,000 / 10,000, d = 6, squared and logistic loss: fit time after
    compilation (median of ``--repeats``; fastogb after a warm-up fit that compiles its numba
-   kernels), compile time, and the max relative difference of the two risk paths.
+   kernels), compile time, the max relative difference of the two risk paths, and where they
+   part the rule and both sides' objective there (``fastogb_cases.parting_rule``: a tie when the
+   relative gap is at rounding level).
 2. A batch of ``--batch`` independent fits (data seeds 0..B-1, n = ``--batch-n``, d = 6):
    ``jax.jit(jax.vmap(make_fit(...)))`` in float64 against fastogb run B times in a row.
 
-Targets (issue 2): equal risk; single fit no slower than fastogb; the batch >= 4x faster than
-fastogb run B times. Prints a table and writes ``benchmarks/results/ogb_fit.json``.
+Targets: the risk paths equal where they meet no tie (issue 19; issue 2 asked them equal
+everywhere); single fit no slower than fastogb (at n = 2,000, 10,000 and 100,000 in issue 19);
+the batch >= 2x (issue 19) and >= 4x (issue 2) faster than fastogb run B times. Prints a table
+and writes ``benchmarks/results/ogb_fit.json``.
 
-    .venv/bin/python benchmarks/ogb_fit.py [--sizes 2000 5000 10000] [--batch 32] [--batch-n 2000]
+    .venv/bin/python benchmarks/ogb_fit.py [--sizes 2000 5000 10000 100000] [--batch 32] [--batch-n 2000]
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nsac_jax
-from benchmarks.fastogb_cases import fastogb_fit, make_data
+from benchmarks.fastogb_cases import ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
 from nsac_jax.core.supervised import make_fit
 from nsac_jax.util.compat import enable_x64
 
@@ -39,6 +43,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 RESULTS = ROOT / "benchmarks" / "results" / "ogb_fit.json"
 NUM_RULES, REG, D = 12, 1.0, 6
+TIE_GAP = 1e-9  # relative objective gap at a parting below which it is a tie (float64 rounding)
 
 
 def timed(fn, repeats: int) -> tuple[float, object]:
@@ -71,11 +76,12 @@ def single_fit(n: int, loss: str, seed: int, max_conditions: int, repeats: int) 
     fastogb_fit(x, y, loss, NUM_RULES, REG)  # warm-up: numba kernels
     ref_s, ref = timed(lambda: fastogb_fit(x, y, loss, NUM_RULES, REG), repeats)
     ref_risk = np.asarray(ref.loss_history_)
+    parting = parting_rule(ensemble_extents(jax.device_get(model.ensemble), x), fastogb_extents(ref, x), y, loss, REG)
     return {
         "n": n, "d": D, "loss": loss, "seed": seed,
         "ours_seconds": ours_s, "ours_compile_seconds": max(first - ours_s, 0.0),
         "fastogb_seconds": ref_s, "speedup": ref_s / ours_s,
-        "risk_max_rel_diff": rel_diff(model.risk_path, ref_risk),
+        "risk_max_rel_diff": rel_diff(model.risk_path, ref_risk), "parting": parting,
         "ours_risk_path": model.risk_path.tolist(), "fastogb_risk_path": ref_risk.tolist(),
     }
 
@@ -90,18 +96,24 @@ def batch_fit(n: int, loss: str, batch: int, max_conditions: int, repeats: int) 
         start = time.perf_counter()
         compiled = fit.lower(xj, yj).compile()
         compile_s = time.perf_counter() - start
-        ours_s, (_, risk) = timed(lambda: jax.block_until_ready(compiled(xj, yj)), repeats)
-        risk = np.asarray(risk)
+        ours_s, (ensembles, risk) = timed(lambda: jax.block_until_ready(compiled(xj, yj)), repeats)
+        ensembles, risk = jax.device_get(ensembles), np.asarray(risk)
     fastogb_fit(xs[0], ys[0], loss, NUM_RULES, REG)  # warm-up
     start = time.perf_counter()
-    refs = [np.asarray(fastogb_fit(xs[i], ys[i], loss, NUM_RULES, REG).loss_history_) for i in range(batch)]
+    models = [fastogb_fit(xs[i], ys[i], loss, NUM_RULES, REG) for i in range(batch)]
     ref_s = time.perf_counter() - start
+    refs = [np.asarray(m.loss_history_) for m in models]
     diffs = [rel_diff(risk[i], refs[i]) for i in range(batch)]
+    partings = [parting_rule(ensemble_extents(jax.tree.map(lambda leaf, i=i: leaf[i], ensembles), xs[i]),
+                             fastogb_extents(models[i], xs[i]), ys[i], loss, REG) for i in range(batch)]
+    at_tie = [p for p in partings if p is not None and abs(p["relative_gap"]) < TIE_GAP]
     return {
         "n": n, "d": D, "loss": loss, "batch": batch,
         "ours_seconds": ours_s, "ours_compile_seconds": compile_s, "fastogb_seconds": ref_s,
         "speedup": ref_s / ours_s,
         "fits_within_1e-6": int(sum(v < 1e-6 for v in diffs)),
+        "fits_on_fastogb_path": sum(p is None for p in partings), "fits_parting_at_a_tie": len(at_tie),
+        "fits_parting_otherwise": sum(p is not None for p in partings) - len(at_tie),
         "risk_max_rel_diff_median": float(np.median(diffs)), "risk_max_rel_diff_max": float(np.max(diffs)),
         "final_risk_mean_ours": float(np.mean(risk[:, -1])),
         "final_risk_mean_fastogb": float(np.mean([r[-1] for r in refs])),
@@ -125,19 +137,23 @@ def main(argv=None) -> None:
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     singles, batches = [], []
-    print(f"{'n':>6} {'loss':>9} {'ours s':>8} {'compile s':>9} {'fastogb s':>9} {'speedup':>8} {'risk rel diff':>13}")
+    print(f"{'n':>6} {'loss':>9} {'ours s':>8} {'compile s':>9} {'fastogb s':>9} {'speedup':>8} {'risk rel diff':>13} "
+          "paths")
     for n in args.sizes:
         for loss in args.losses:
             r = single_fit(n, loss, args.seed, args.max_conditions, args.repeats)
             singles.append(r)
             print(f"{n:>6} {loss:>9} {r['ours_seconds']:>8.3f} {r['ours_compile_seconds']:>9.2f} "
-                  f"{r['fastogb_seconds']:>9.3f} {r['speedup']:>7.2f}x {r['risk_max_rel_diff']:>13.2e}", flush=True)
-    print(f"\n{'batch':>6} {'n':>6} {'loss':>9} {'ours s':>8} {'compile s':>9} {'fastogb s':>9} {'speedup':>8} {'fits equal':>10}")
+                  f"{r['fastogb_seconds']:>9.3f} {r['speedup']:>7.2f}x {r['risk_max_rel_diff']:>13.2e} "
+                  f"{_paths(r['parting'])}", flush=True)
+    print(f"\n{'batch':>6} {'n':>6} {'loss':>9} {'ours s':>8} {'compile s':>9} {'fastogb s':>9} {'speedup':>8} "
+          "same path / part at a tie / otherwise")
     for loss in args.losses:
         r = batch_fit(args.batch_n, loss, args.batch, args.max_conditions, args.batch_repeats)
         batches.append(r)
         print(f"{r['batch']:>6} {r['n']:>6} {loss:>9} {r['ours_seconds']:>8.3f} {r['ours_compile_seconds']:>9.2f} "
-              f"{r['fastogb_seconds']:>9.3f} {r['speedup']:>7.2f}x {r['fits_within_1e-6']:>6}/{r['batch']}", flush=True)
+              f"{r['fastogb_seconds']:>9.3f} {r['speedup']:>7.2f}x {r['fits_on_fastogb_path']:>4} / "
+              f"{r['fits_parting_at_a_tie']} / {r['fits_parting_otherwise']}", flush=True)
 
     record = {
         "benchmark": "ogb_fit",
@@ -147,7 +163,11 @@ def main(argv=None) -> None:
         "single": singles, "batch": batches,
         "targets": {
             "equal_risk (max rel diff < 1e-6)": all(r["risk_max_rel_diff"] < 1e-6 for r in singles),
+            "equal_path_where_no_tie": all(r["parting"] is None or abs(r["parting"]["relative_gap"]) < TIE_GAP
+                                           for r in singles)
+            and all(r["fits_parting_otherwise"] == 0 for r in batches),
             "single_fit_no_slower": all(r["speedup"] >= 1.0 for r in singles),
+            "batch_2x_faster": all(r["speedup"] >= 2.0 for r in batches),
             "batch_4x_faster": all(r["speedup"] >= 4.0 for r in batches),
         },
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
@@ -158,6 +178,12 @@ def main(argv=None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2) + "\n")
     print(f"\ntargets: {record['targets']}\nwrote {args.out}")
+
+
+def _paths(parting: dict | None) -> str:
+    if parting is None:
+        return "same"
+    return f"part at rule {parting['rule'] + 1}, objective gap {parting['relative_gap']:.1e}"
 
 
 def _version(name: str) -> str | None:

@@ -1,4 +1,4 @@
-"""OGB rule search against brute force: prefix-sweep objective, basis, greedy and beam search,
+"""OGB rule search against brute force: the refinement objective, basis, greedy and beam search,
 and the candidate propositions. Float64 throughout (as the supervised learner runs)."""
 
 import functools
@@ -15,7 +15,9 @@ from nsac_jax.util.compat import enable_x64
 
 N, D, K, C = 40, 3, 4, 4
 EPS = 1e-4
-NEAR_TIE = 1e-9  # relative gap below which two different extents count as tied
+# relative gap below which two different extents count as (nearly) tied: the search's own tie
+# tolerance (``ogb.tie_tolerance``), with a margin for its rounding
+NEAR_TIE = 4 * ogb.tie_tolerance(np.float64)
 
 
 _qcut = jax.jit(propositions.qcut_thresholds)
@@ -106,8 +108,8 @@ def _jitted():
         return basis, ogb.project_off(basis, g)
 
     def scores(extent, g_perp, basis, x, props):
-        batch = ogb.sort_batch(x)
-        return ogb.refinement_scores(extent, ogb.order_statistics(g_perp, basis, batch), batch, props, EPS)
+        return ogb.refinement_scores(extent, ogb.search_statistics(g_perp, basis), ogb.candidate_extents(x, props),
+                                     props, EPS)
 
     def greedy(x, g_perp, basis, props):
         return ogb.greedy_search(ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C))
@@ -128,7 +130,7 @@ def conj_extent(conj, x):
 
 
 # ---------------------------------------------------------------------------------------------
-# Prefix sweep == brute force.
+# Refinement scores == brute force.
 
 
 @settings(max_examples=40, deadline=None)
@@ -307,26 +309,26 @@ def test_greedy_search_equals_brute_force(seed):
 
 
 @functools.cache
-def _own_and_presorted_search(width):
+def _own_and_given_candidates_search(width):
     search = ogb.greedy_search if width == 1 else ogb.beam_search
 
     def both(x, g_perp, basis, props):
         problem = ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C, width)
-        return search(problem), search(problem.replace(sorted=ogb.sort_batch(x)))
+        return search(problem), search(problem.replace(candidates=ogb.candidate_extents(x, props)))
 
     return jax.jit(both)
 
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), width=st.sampled_from([1, 3]))
-def test_search_on_a_presorted_batch_is_the_same_search(seed, width):
-    """A caller's ``sort_batch(x)`` (sorted once per update) gives the very conjunction a search
-    that sorts x itself finds."""
+def test_search_on_given_candidate_extents_is_the_same_search(seed, width):
+    """A caller's ``candidate_extents(x, props)`` (built once per update) gives the very
+    conjunction a search that builds them itself finds."""
     x, props, outputs, mask, g = make_problem(seed)
     setup, *_ = _jitted()
     basis, g_perp = setup(jnp.asarray(x), jnp.asarray(outputs), jnp.asarray(mask), jnp.asarray(g))
-    own, presorted = jax.device_get(_own_and_presorted_search(width)(jnp.asarray(x), g_perp, basis, props))
-    for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(presorted)):
+    own, given = jax.device_get(_own_and_given_candidates_search(width)(jnp.asarray(x), g_perp, basis, props))
+    for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(given)):
         np.testing.assert_array_equal(a, b)
 
 
@@ -344,6 +346,36 @@ def test_greedy_tie_goes_to_smallest_support_then_first_candidate():
     used = np.asarray(conj.cond_mask)
     assert used.any()
     assert np.all(np.asarray(conj.features)[used] != 1)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_structural_tie_goes_to_the_smaller_support_whatever_the_rounding(dtype):
+    """The current rule is ``-0.2 <= x0 < 0.5``, so ``x0 >= -0.2`` and ``x0 >= 0.5`` differ by a
+    vector in its span: the same objective in exact arithmetic, and computed scores that differ by
+    rounding alone (and by more than an ulp: the cancellation in ``|q| - ||B^T q||^2``). The
+    search must take the smaller support, ``x0 >= 0.5``, and add no condition that only ties."""
+    with enable_x64(dtype == np.float64):
+        rng = np.random.default_rng(7)
+        n = 400
+        x = np.stack([np.linspace(-1, 1, n) + 1e-3, rng.standard_normal(n)], 1).astype(dtype)
+        current = ((x[:, 0] >= -0.2) & (x[:, 0] < 0.5)).astype(dtype)[:, None]
+        g = (np.where(x[:, 0] >= 0.5, 1.0, -0.4) + 0.05 * rng.standard_normal(n)).astype(dtype)
+        thresholds = np.array([[-0.6, -0.2, 0.5], [-0.5, 0.0, 0.5]], dtype)
+        props = propositions.Propositions(jnp.asarray(thresholds), jnp.ones((2, 3), bool), jnp.ones((2, 3), bool))
+        weight = jnp.ones(n, dtype)
+        basis = ogb.orthonormal_basis(jnp.asarray(current), jnp.ones(1, bool), weight)
+        g_perp = ogb.project_off(basis, jnp.asarray(g))
+        conj = jax.device_get(jax.jit(ogb.greedy_search)(
+            ogb.SearchProblem(jnp.asarray(x), g_perp, basis, weight, props, EPS, 3)))
+        scores = np.asarray(jax.jit(ogb.refinement_scores)(
+            jnp.ones(n, dtype), ogb.search_statistics(g_perp, basis), ogb.candidate_extents(jnp.asarray(x), props),
+            props, EPS))
+    wide, narrow = scores[0, 1, 1], scores[0, 2, 1]  # x0 >= -0.2, x0 >= 0.5
+    assert abs(wide - narrow) <= ogb.tie_tolerance(dtype) * abs(narrow)  # tied ...
+    assert narrow >= scores.max() * (1 - ogb.tie_tolerance(dtype))  # ... at the top
+    used = np.asarray(conj.cond_mask)
+    assert used.sum() == 1 and conj.features[0] == 0 and conj.signs[0] == -1
+    assert conj.thresholds[0] == dtype(0.5)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,25 +516,11 @@ def test_quantile_thresholds_equal_numpy(num):
     np.testing.assert_array_equal(pw.thresholds, np.quantile(x[weight > 0], levels, axis=0).T)
 
 
-@pytest.mark.parametrize("num", [1, 4, 9])
-def test_quantile_thresholds_from_presorted_columns_equal_numpy(num):
-    """The update's path: x sorted once (``sort_batch``), the quantiles read off it; ties included."""
-    rng = np.random.default_rng(num + 100)
-    x = np.round(rng.standard_normal((64, 3)), 1)
-    sorted_x = ogb.sort_batch(jnp.asarray(x)).sorted_x
-    p = jax.device_get(jax.jit(propositions.quantile_thresholds, static_argnums=1)(
-        jnp.asarray(x), num, sorted_columns=sorted_x))
-    levels = np.arange(1, num + 1) / (num + 1)
-    np.testing.assert_array_equal(p.thresholds, np.quantile(x, levels, axis=0).T)
-    with pytest.raises(ValueError, match="sorted_columns"):
-        propositions.quantile_thresholds(jnp.asarray(x), num, jnp.ones(64), sorted_columns=sorted_x)
-
-
 def test_candidate_rank_orders_by_support_then_position():
     rng = np.random.default_rng(4)
     x = np.round(rng.standard_normal((N, D)), 1)
     props = jax.device_get(_qcut(jnp.asarray(x)))
-    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.ones(N, bool)))
+    got = np.asarray(ogb.candidate_rank(ogb.candidate_extents(jnp.asarray(x), props), jnp.ones(N, bool)))
     np.testing.assert_array_equal(got, brute_rank(x, props))
 
 
@@ -511,5 +529,5 @@ def test_candidate_rank_counts_only_samples_with_weight():
     x = np.round(rng.standard_normal((N, D)), 1)
     valid = rng.uniform(size=N) < 0.6
     props = jax.device_get(_qcut(jnp.asarray(x)))
-    got = np.asarray(ogb.candidate_rank(ogb.sort_batch(jnp.asarray(x)), props, jnp.asarray(valid)))
+    got = np.asarray(ogb.candidate_rank(ogb.candidate_extents(jnp.asarray(x), props), jnp.asarray(valid)))
     np.testing.assert_array_equal(got, brute_rank(x[valid], props))

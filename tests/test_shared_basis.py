@@ -51,8 +51,8 @@ def _jitted():
         return basis, ogb.project_off(basis, g)
 
     def scores(extent, g_perp, basis, x, props):
-        batch = ogb.sort_batch(x)
-        return ogb.refinement_scores(extent, ogb.order_statistics(g_perp, basis, batch), batch, props, EPS)
+        return ogb.refinement_scores(extent, ogb.search_statistics(g_perp, basis), ogb.candidate_extents(x, props),
+                                     props, EPS)
 
     def greedy(x, g_perp, basis, props, c):
         return ogb.greedy_search(ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, c))

@@ -11,18 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import nsac_jax
-from benchmarks.fastogb_cases import fastogb_fit, make_data
+from benchmarks.fastogb_cases import ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
 from nsac_jax.core import rules as rules_lib
 from nsac_jax.core.rule_text import Condition, Rule, ensemble_rules, format_rule, simplify
 from nsac_jax.core.supervised import RuleModel, make_fit
 from nsac_jax.util.compat import enable_x64
 
-# (seed, n, d) where fastogb's greedy path meets no exact tie between different projected
-# extents (fastogb spec, section 10), so the paths must agree to rounding: both losses on the
-# first list, squared loss only on the second, logistic only on the third. Whether a near-tie
-# inside the greedy conjunction search breaks the same way depends on the CPU's rounding: on an
-# AMD EPYC without AVX-512, (0, 1000, 4) squared parts at rule 7 (both valid greedy paths; ours
-# reaches risk 1.0758 there, fastogb 1.1033), so that case is logistic only.
+# (seed, n, d, loss) cases against fastogb. Exact ties are common: two candidates whose extents
+# differ by a vector in the span of the earlier rules have the same objective in exact
+# arithmetic. fastogb breaks them by the rounding of its sequential sums; ours counts scores within
+# ``ogb.tie_tolerance`` as tied and takes the smallest support (and a refinement must beat its
+# parent by more than that). So the paths agree to rounding up to the first rule where they part,
+# and part only at such a tie (``benchmarks.fastogb_cases.parting_rule``): on the cases below
+# 17 of 20 agree on all 12 rules (three part at a tie at rule 7, a relative gap of 0 to 5e-16).
 BOTH_LOSSES = [(0, 2000, 6), (1, 1000, 4), (1, 5000, 8), (2, 1000, 4), (2, 2000, 6),
                (2, 10000, 10), (3, 10000, 10)]
 LOGISTIC_ONLY = [(0, 1000, 4)]
@@ -44,26 +45,6 @@ NUM_RULES = 12
 MAX_CONDITIONS = 16  # fastogb's greedy search has no depth limit
 
 
-def _our_extents(model: RuleModel, x: np.ndarray) -> np.ndarray:
-    """Rule outputs [n, K] of a fitted model, evaluated in numpy float64."""
-    e = jax.device_get(model.ensemble)
-    f, t, s, cm = (np.asarray(a)[0] for a in (e.features, e.thresholds, e.signs, e.cond_mask))
-    tests = s[None] * x[:, f] <= s[None] * t[None]  # [n, K, C]
-    return np.all(tests | ~cm[None], axis=-1) & np.asarray(e.rule_mask)[0][None]
-
-
-def _fastogb_extents(model, x: np.ndarray) -> np.ndarray:
-    columns = []
-    for rule in model.rules_:
-        holds = np.ones(x.shape[0], bool)
-        for p in rule.q.props:
-            v = x[:, p.column_index]
-            c = float(p.constraint.value)
-            holds &= (v <= c) if p.constraint.op == "<=" else (v >= c)
-        columns.append(holds)
-    return np.stack(columns, 1)
-
-
 @pytest.mark.parametrize("seed,n,d,loss", PARITY_CASES, ids=lambda v: str(v))
 def test_fastogb_parity(seed, n, d, loss):
     pytest.importorskip("fastogb")
@@ -74,21 +55,15 @@ def test_fastogb_parity(seed, n, d, loss):
     ref = fastogb_fit(x, y, loss, NUM_RULES, 1.0)
     ref_risk = np.asarray(ref.loss_history_)
     assert ref_risk.shape == (NUM_RULES,) and ours.risk_path.shape == (NUM_RULES,)
+    ours_ext, ref_ext = ensemble_extents(jax.device_get(ours.ensemble), x), fastogb_extents(ref, x)
+    parting = parting_rule(ours_ext, ref_ext, y, loss, 1.0)
+    agree = NUM_RULES if parting is None else parting["rule"]
+    # The same path (rules equal, or a structural tie that keeps the span) up to the parting ...
     rel = np.abs(ours.risk_path - ref_risk) / np.abs(ref_risk)
-    assert np.max(rel) < 1e-6, (rel, ours.risk_path, ref_risk)
-    # Same rules in the same order, compared by their extents on the training data.
-    ours_ext, ref_ext = _our_extents(ours, x), _fastogb_extents(ref, x)
-    assert ours_ext.shape == ref_ext.shape
-    for k in range(NUM_RULES):
-        if np.array_equal(ours_ext[:, k], ref_ext[:, k]):
-            continue
-        # Only a structural tie may separate the two (fastogb spec, section 10): the extents
-        # differ by a vector in the span of the earlier rules, so both candidates had the same
-        # projected extent and the same objective, and the spans stay equal.
-        diff = ours_ext[:, k].astype(float) - ref_ext[:, k]
-        earlier = ref_ext[:, :k].astype(float)
-        residual = diff - earlier @ np.linalg.lstsq(earlier, diff, rcond=None)[0]
-        assert np.linalg.norm(residual) < 1e-8 * np.sqrt(n), f"rule {k} has a different extent"
+    assert np.max(rel[:agree], initial=0.0) < 1e-6, (agree, rel, ours.risk_path, ref_risk)
+    if parting is not None:
+        # ... and there both rules are greedy choices of the same objective: a tie, not a worse rule
+        assert abs(parting["relative_gap"]) < 1e-9, parting
     ref_w = np.array([r.y for r in ref.rules_])
     ours_w = np.asarray(ours.ensemble.weights)[0]
     if np.array_equal(ours_ext, ref_ext):
@@ -186,7 +161,8 @@ def test_vmapped_fits_equal_individual_fits():
         np.testing.assert_allclose(alone[i][1][0], single.risk_path, rtol=1e-10)
         one = jax.tree.map(lambda leaf: leaf[0], alone[i][0])
         model = RuleModel(one, alone[i][1][0], "squared", single.feature_names)
-        np.testing.assert_array_equal(_our_extents(model, x), _our_extents(single, x))
+        np.testing.assert_array_equal(ensemble_extents(jax.device_get(model.ensemble), x),
+                                      ensemble_extents(jax.device_get(single.ensemble), x))
         np.testing.assert_allclose(np.asarray(one.weights), np.asarray(single.ensemble.weights), rtol=1e-9, atol=1e-12)
         assert str(model) == str(single)
 

@@ -64,15 +64,14 @@ class SearchConfig:
 @struct.dataclass
 class Batch:
     """Data of one boosting step: x [n, d], targets (pytree, leading n), sample_weight [n], the
-    candidate propositions, and ``sorted`` = ``ogb.sort_batch(x)`` where the caller sorted x once
-    for several steps or searches (else each search sorts it: XLA's sort is the dearest op of a
-    small search on CPU)."""
+    candidate propositions, and ``candidates`` = ``ogb.candidate_extents(x, props)`` where the
+    caller built it once for several steps or searches (else each search builds it)."""
 
     x: jax.Array
     targets: Any
     sample_weight: jax.Array
     props: Propositions
-    sorted: ogb.SortedBatch | None = None
+    candidates: ogb.CandidateExtents | None = None
 
 
 def select_slots(ensemble: RuleEnsemble, shared: bool = False, fixed_slots: int = 0) -> tuple[jax.Array, jax.Array]:
@@ -149,7 +148,7 @@ def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: Sea
         keep = (batch.sample_weight > 0).astype(g_a.dtype)
         g_perp = ogb.project_off(basis, g_a * (keep if g_a.ndim == 1 else keep[:, None]))
         problem = ogb.SearchProblem(batch.x, g_perp, basis, batch.sample_weight, batch.props, cfg.eps,
-                                    ensemble.max_conditions, cfg.beam_width, batch.sorted)
+                                    ensemble.max_conditions, cfg.beam_width, batch.candidates)
         return ogb.SEARCHES[cfg.search](problem)
 
     if cfg.shared:

@@ -3,8 +3,10 @@
 For a gradient ``g [n]`` and the current rules' outputs, the best new rule maximises
 ``|g_perp . q| / (||q_perp|| + eps)``, ``_perp`` meaning projected off the span of the current
 rules' outputs (held as an orthonormal basis ``B [n, K]``). For binary ``q``,
-``||q_perp||^2 = |q| - ||B^T q||^2`` and ``g_perp . q = sum_{i in q} g_perp_i``, so every
-threshold of one (feature, direction) is scored by one sorted prefix sweep of cumulative sums.
+``||q_perp||^2 = |q| - ||B^T q||^2`` and ``g_perp . q = sum_{i in q} g_perp_i``: every candidate
+refinement ``q = extent & (x_j <= t)`` (or ``>=``) is scored from the sums of ``[g_perp, 1, B]``
+over its samples, and all of them at once are one matrix product with the candidates' 0/1
+extents (``CandidateExtents``).
 
 **Several outputs, one rule (a shared rule basis).** When one new rule ``q`` enters every output
 ``a = 1..A`` (with its own weight ``v_a``) and the current rules are shared too, the gradient is
@@ -18,7 +20,7 @@ column of ``G_perp`` is orthogonal to the shared span, so ``G_perp^T q_perp = G_
 square root, with ``eps`` added to the denominator, is the objective; with ``A = 1`` it is
 exactly ``|g_perp . q| / (||q_perp|| + eps)`` (the single-output code path computes ``|.|``, not
 ``sqrt((.)^2)``). Its statistics are the per-column sums ``sum_{i in q} G_perp[i, :]``: the
-prefix sweep runs over ``A`` gradient columns instead of one.
+sums run over ``A`` gradient columns instead of one.
 """
 
 from __future__ import annotations
@@ -79,19 +81,25 @@ def project_off(basis: jax.Array, v: jax.Array) -> jax.Array:
 
 
 @struct.dataclass
-class SortedBatch:
-    """Per-feature sort of a batch, reused by every step of a search.
+class CandidateExtents:
+    """Every candidate proposition's extent on a batch, fixed for all the searches of a fit or an
+    update (the thresholds do not change while rules are searched; only a conjunction's extent
+    does). matrix [n, d*T*2], 0/1 in x's dtype: column ``(j * T + t) * 2`` is ``x_j <= t_jt``,
+    the next one ``x_j >= t_jt`` (the flat candidate index over [d, T, 2]).
 
-    order [d, n] int32 sample indices by increasing value; sorted_x [d, n].
-    """
+    Scoring every refinement of an extent is then one matrix product, ``matrix^T (extent * stats)``,
+    where a search used to sort each feature, gather its statistics into that order and take prefix
+    sums (XLA's CPU sort and cumulative sums are its dearest ops: the product is 2.3-5x faster on
+    this machine, a search's cost is now that of a dense GEMM)."""
 
-    order: jax.Array
-    sorted_x: jax.Array
+    matrix: jax.Array
 
 
-def sort_batch(x: jax.Array) -> SortedBatch:
-    order = jnp.argsort(x, axis=0).T.astype(jnp.int32)
-    return SortedBatch(order, jnp.take_along_axis(x.T, order, axis=1))
+def candidate_extents(x: jax.Array, props: Propositions) -> CandidateExtents:
+    """x [n, d], props (thresholds [d, T]) -> the [n, d*T*2] extents of ``x_j <= t`` and ``x_j >= t``."""
+    xt, t = x.T[:, :, None], props.thresholds[:, None, :].astype(x.dtype)  # [d, n, 1], [d, 1, T]
+    both = jnp.stack([xt <= t, xt >= t], axis=-1).astype(x.dtype)  # [d, n, T, 2]
+    return CandidateExtents(jnp.moveaxis(both, 1, 0).reshape(x.shape[0], -1))
 
 
 def gradient_columns(g_perp: jax.Array) -> jax.Array:
@@ -120,67 +128,62 @@ def conjunction_score(extent, g_perp, basis, eps):
 
 
 @struct.dataclass
-class OrderedStatistics:
-    """A search's per-sample statistics in each feature's sorted order, gathered once per search
-    (they do not change while a conjunction grows; only its extent does): g [d, n, M] the
-    gradient columns, basis [d, n, K] the orthonormal basis."""
+class SearchStatistics:
+    """A search's per-sample statistics, which do not change while a conjunction grows: columns
+    [n, M+1+K] = ``[G_perp columns (M), 1, B (K)]``; num_gradients: M (static; M > 1 is the
+    multi-output objective)."""
 
-    g: jax.Array
-    basis: jax.Array
+    columns: jax.Array
+    num_gradients: int = struct.field(pytree_node=False)
 
 
-def order_statistics(g_perp: jax.Array, basis: jax.Array, batch: SortedBatch) -> OrderedStatistics:
-    """g_perp [n] or [n, A], basis [n, K] -> both gathered into every feature's sample order."""
+def search_statistics(g_perp: jax.Array, basis: jax.Array) -> SearchStatistics:
+    """g_perp [n] or [n, A], basis [n, K] -> the statistics [n, M+1+K] every refinement is scored from."""
     g = gradient_columns(g_perp)
-    return OrderedStatistics(g[batch.order], basis[batch.order])
+    return SearchStatistics(jnp.concatenate([g, jnp.ones((g.shape[0], 1), g.dtype), basis.astype(g.dtype)], axis=1),
+                            g.shape[1])
 
 
-def refinement_scores(extent: jax.Array, ordered: OrderedStatistics, batch: SortedBatch,
+def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: CandidateExtents,
                       props: Propositions, eps: float) -> jax.Array:
     """Objective of ``extent & (x_j <= t)`` and ``extent & (x_j >= t)`` for every candidate.
 
-    extent [n] 0/1, ordered the search's g_perp [n] (or [n, A]: the multi-output objective) and
-    basis [n, K] in sorted order (``order_statistics``) -> scores [d, T, 2] (last axis: <=, >=),
-    by one prefix sweep per feature over the statistics ``[G_perp columns (M), 1, B (K)]``.
+    extent [n] 0/1, stats the search's ``search_statistics``, candidates the batch's
+    ``candidate_extents`` -> scores [d, T, 2] (last axis: <=, >=), from the sums
+    ``candidates^T (extent * stats)`` [d*T*2, M+1+K] (one matrix product).
     """
-    m = ordered.g.shape[-1]
-
-    def per_feature(order, sorted_x, g, basis, thresholds, le_valid, ge_valid):
-        e = extent[order][:, None]
-        stats = jnp.concatenate([e * g, e, e * basis], 1)
-        prefix = jnp.concatenate([jnp.zeros((1, stats.shape[1]), stats.dtype), jnp.cumsum(stats, 0)])
-        total = prefix[-1]
-        parent = total[m]
-        le = prefix[jnp.searchsorted(sorted_x, thresholds, side="right")]  # [T, M+1+K]
-        ge = total - prefix[jnp.searchsorted(sorted_x, thresholds, side="left")]
-        s_le = jnp.where(le_valid, _objective(le[:, :m], le[:, m], le[:, m + 1:], eps, parent), -jnp.inf)
-        s_ge = jnp.where(ge_valid, _objective(ge[:, :m], ge[:, m], ge[:, m + 1:], eps, parent), -jnp.inf)
-        return jnp.stack([s_le, s_ge], axis=-1)
-
-    return jax.vmap(per_feature)(
-        batch.order, batch.sorted_x, ordered.g, ordered.basis, props.thresholds, props.le_valid, props.ge_valid
-    )
+    m = stats.num_gradients
+    sums = candidates.matrix.T @ (extent[:, None] * stats.columns)
+    parent = jnp.sum(extent)
+    scores = _objective(sums[:, :m], sums[:, m], sums[:, m + 1:], eps, parent)
+    valid = jnp.stack([props.le_valid, props.ge_valid], axis=-1).reshape(-1)
+    return jnp.where(valid, scores, -jnp.inf).reshape(*props.thresholds.shape, 2)
 
 
-def candidate_rank(batch: SortedBatch, props: Propositions, valid: jax.Array) -> jax.Array:
+def candidate_rank(candidates: CandidateExtents, valid: jax.Array) -> jax.Array:
     """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
     samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
-
-    def supports(order, sorted_x, thresholds):
-        counted = jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.cumsum(valid[order].astype(jnp.int32))])
-        le = counted[jnp.searchsorted(sorted_x, thresholds, side="right")]
-        ge = counted[-1] - counted[jnp.searchsorted(sorted_x, thresholds, side="left")]
-        return jnp.stack([le, ge], -1)
-
-    support = jax.vmap(supports)(batch.order, batch.sorted_x, props.thresholds)
-    order = jnp.argsort(support.reshape(-1), stable=True)
+    support = valid.astype(candidates.matrix.dtype) @ candidates.matrix
+    order = jnp.argsort(support, stable=True)
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
 
+def tie_tolerance(dtype) -> float:
+    """Relative distance below which two candidates' scores count as tied (``first_best``):
+    sqrt(eps), 1.5e-8 in float64, 3.5e-4 in float32."""
+    return float(np.sqrt(np.finfo(dtype).eps))
+
+
 def first_best(scores: jax.Array, rank: jax.Array) -> jax.Array:
-    """Index of the maximum of ``scores`` [m], ties to the lowest ``rank`` [m]."""
+    """Index of the maximum of ``scores`` [m], ties to the lowest ``rank`` [m]. Scores within a
+    relative ``tie_tolerance`` of the maximum are ties: two candidates whose extents differ by a
+    vector in the span of the current rules have the same objective in exact arithmetic, and
+    their computed scores then differ by rounding alone, which the cancellation in
+    ``|q| - ||B^T q||^2`` amplifies (79 ulps apart in one such tie of a 10,000-sample fit, where
+    the next candidate was 10% lower). Without the tolerance the order of the sums would decide."""
     best = jnp.max(scores)
-    return jnp.argmin(jnp.where(scores == best, rank, jnp.iinfo(rank.dtype).max))
+    tied = scores >= best - tie_tolerance(scores.dtype) * jnp.abs(best)
+    return jnp.argmin(jnp.where(tied, rank, jnp.iinfo(rank.dtype).max))
 
 
 def _decode(flat_index, props: Propositions):
@@ -190,10 +193,6 @@ def _decode(flat_index, props: Propositions):
     t_index, direction = jnp.divmod(rest, 2)
     sign = jnp.where(direction == 0, 1.0, -1.0).astype(props.thresholds.dtype)
     return feature.astype(jnp.int32), props.thresholds[feature, t_index], sign
-
-
-def _test(x, feature, threshold, sign):
-    return (sign * x[:, feature] <= sign * threshold).astype(x.dtype)
 
 
 @struct.dataclass
@@ -206,8 +205,8 @@ class SearchProblem:
     in the batch), props the candidate propositions; ``eps`` the objective's
     ``|g_perp . q| / (||q_perp|| + eps)`` (a leaf, so it may be traced); static:
     ``max_conditions`` per rule and ``beam_width`` (searches that keep several candidates);
-    ``sorted``: ``sort_batch(x)`` where the caller has it already (a fit's or an update's batch,
-    sorted once for all its searches), else the search sorts ``x``.
+    ``candidates``: ``candidate_extents(x, props)`` where the caller has it already (a fit's or an
+    update's batch, built once for all its searches), else the search builds it.
     """
 
     x: jax.Array
@@ -218,25 +217,26 @@ class SearchProblem:
     eps: jax.Array | float
     max_conditions: int = struct.field(pytree_node=False)
     beam_width: int = struct.field(pytree_node=False, default=1)
-    sorted: SortedBatch | None = None
+    candidates: CandidateExtents | None = None
 
-    def sorted_batch(self) -> SortedBatch:
-        return sort_batch(self.x) if self.sorted is None else self.sorted
+    def candidate_extents(self) -> CandidateExtents:
+        return candidate_extents(self.x, self.props) if self.candidates is None else self.candidates
 
 
 def greedy_search(problem: SearchProblem) -> Conjunction:
     """Greedy conjunction search from the empty rule.
 
-    Adds the single best proposition while the objective strictly improves, up to
-    ``max_conditions``; ties go to the first candidate in (feature, threshold, <= before >=) order.
+    Adds the single best proposition while the objective improves by more than a tie
+    (``tie_tolerance``), up to ``max_conditions``; ties go to the smallest support, then to the
+    first candidate in (feature, threshold, <= before >=) order (``candidate_rank``).
     -> Conjunction with [C] fields.
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     max_conditions, eps = problem.max_conditions, problem.eps
-    batch = problem.sorted_batch()
-    ordered = order_statistics(g_perp, basis, batch)
+    candidates = problem.candidate_extents()
+    stats = search_statistics(g_perp, basis)
     start = (weight > 0).astype(x.dtype)
-    rank = candidate_rank(batch, props, weight > 0)
+    rank = candidate_rank(candidates, weight > 0)
 
     def searching(carry):
         c, _, _, stopped = carry
@@ -244,9 +244,12 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry):
         c, extent, conj, _ = carry
-        scores = refinement_scores(extent, ordered, batch, props, eps).reshape(-1)
+        scores = refinement_scores(extent, stats, candidates, props, eps).reshape(-1)
         best = first_best(scores, rank)
-        improves = scores[best] > conj.score
+        # a refinement must beat the parent by more than a tie (``first_best``): in the same
+        # objective it only adds a condition
+        bar = conj.score + tie_tolerance(scores.dtype) * jnp.abs(conj.score)
+        improves = scores[best] > jnp.where(jnp.isfinite(conj.score), bar, conj.score)
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
             features=conj.features.at[c].set(jnp.where(improves, feature, 0)),
@@ -255,7 +258,7 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
             cond_mask=conj.cond_mask.at[c].set(improves),
             score=jnp.where(improves, scores[best], conj.score),
         )
-        extent = jnp.where(improves, extent * _test(x, feature, threshold, sign), extent)
+        extent = jnp.where(improves, extent * candidates.matrix[:, best], extent)
         return c + 1, extent, conj, ~improves
 
     init = Conjunction(
@@ -277,8 +280,8 @@ def beam_search(problem: SearchProblem) -> Conjunction:
     """
     x, g_perp, basis, weight, props = problem.x, problem.g_perp, problem.basis, problem.weight, problem.props
     eps, width, c_max = problem.eps, problem.beam_width, problem.max_conditions
-    batch = problem.sorted_batch()
-    ordered = order_statistics(g_perp, basis, batch)
+    candidates = problem.candidate_extents()
+    stats = search_statistics(g_perp, basis)
     start = (weight > 0).astype(x.dtype)
     beam_extent = jnp.tile(start, (width, 1))
     empty = Conjunction(
@@ -293,7 +296,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
 
     def step(carry, c):
         extents, beam, alive, best = carry
-        scores = jax.vmap(lambda e: refinement_scores(e, ordered, batch, props, eps))(extents)
+        scores = jax.vmap(lambda e: refinement_scores(e, stats, candidates, props, eps))(extents)
         scores = jnp.where(alive[:, None, None, None], scores, -jnp.inf).reshape(-1)
         top_scores, top = jax.lax.top_k(scores, width)
         parent, candidate = jnp.divmod(top, scores.shape[0] // width)
@@ -306,7 +309,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
             cond_mask=beam.cond_mask[parent].at[:, c].set(True),
             score=top_scores,
         )
-        extents = extents[parent] * jax.vmap(lambda f, t, s: _test(x, f, t, s))(feature, threshold, sign)
+        extents = extents[parent] * candidates.matrix[:, candidate].T
         leader = jax.tree.map(lambda leaf: leaf[0], beam)
         better = new_alive[0] & (top_scores[0] > best.score)
         best = jax.tree.map(lambda new, old: jnp.where(better, new, old), leader, best)

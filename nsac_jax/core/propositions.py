@@ -79,21 +79,11 @@ def qcut_thresholds(x: jax.Array, weight: jax.Array | None = None) -> Propositio
     return Propositions(thresholds, le_valid, ge_valid)
 
 
-def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | None = None,
-                        sorted_columns: jax.Array | None = None) -> Propositions:
-    """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds.
-
-    ``sorted_columns`` [d, n]: x's columns already sorted (``ogb.sort_batch(x).sorted_x``), used
-    instead of sorting again; only without ``weight`` (every sample counts)."""
+def quantile_thresholds(x: jax.Array, num_thresholds: int, weight: jax.Array | None = None) -> Propositions:
+    """``num_thresholds`` interior quantiles per feature. x [n, d], weight [n] -> T = num_thresholds."""
     levels = jnp.asarray(np.arange(1, num_thresholds + 1) / (num_thresholds + 1), x.dtype)
-    if sorted_columns is not None:
-        if weight is not None:
-            raise ValueError("quantile_thresholds: sorted_columns needs weight=None (every sample counts)")
-        n_valid = jnp.asarray(x.shape[0], jnp.int32)
-        thresholds = jax.vmap(_sorted_quantiles, in_axes=(0, None, None))(sorted_columns, n_valid, levels)
-    else:
-        weight = jnp.ones(x.shape[0], x.dtype) if weight is None else weight
-        thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
+    weight = jnp.ones(x.shape[0], x.dtype) if weight is None else weight
+    thresholds = jax.vmap(_masked_quantiles, in_axes=(1, None, None))(x, weight, levels)
     valid = jnp.ones(thresholds.shape, bool)
     return Propositions(thresholds, valid, valid)
 

@@ -52,7 +52,7 @@ def make_fit(
             props = propositions.qcut_thresholds(x, weight)
         else:
             props = propositions.quantile_thresholds(x, int(thresholds), weight)
-        batch = boosting.Batch(x, y, weight, props, ogb.sort_batch(x))  # sorted once for every rule's search
+        batch = boosting.Batch(x, y, weight, props, ogb.candidate_extents(x, props))  # once for every search
         ensemble = empty_ensemble(1, num_rules, max_conditions)
         ensemble = ensemble.replace(thresholds=ensemble.thresholds.astype(x.dtype), weights=ensemble.weights.astype(x.dtype))
 

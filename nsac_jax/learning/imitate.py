@@ -113,7 +113,7 @@ def fit_imitation(x, actions, num_actions: int, num_rules: int = 12, max_conditi
     def fit(x, actions):
         weight = jnp.full(x.shape[0], 1.0 / x.shape[0], jnp.float32)
         props = propositions.restrict(propositions.quantile_thresholds(x, num_thresholds), allowed)
-        batch = boosting.Batch(x, actions, weight, props, ogb.sort_batch(x))  # sorted once for every rule's search
+        batch = boosting.Batch(x, actions, weight, props, ogb.candidate_extents(x, props))  # once for every search
         ensemble = empty_ensemble(num_actions, num_rules, max_conditions)
         return jax.lax.scan(lambda e, _: (boosting.boost_step(e, batch, cross_entropy, cfg)[0], None),
                             ensemble, None, length=num_rules)[0]

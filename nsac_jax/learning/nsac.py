@@ -365,8 +365,8 @@ class Trainer(Learner):
     def actor_batch(self, traj, adv: jax.Array) -> boosting.Batch:
         """The boosting step's data: the rollout's n = S * E states x [n, d], targets (actions
         [n], advantages [n] (normalised if ``normalize_advantages``), behaviour log-probs [n, A],
-        legal actions [n, A]), uniform weights, per-feature quantile thresholds, and x sorted per
-        feature (once, for the thresholds and the search)."""
+        legal actions [n, A]), uniform weights, per-feature quantile thresholds, and the candidate
+        propositions' extents on x (built once for every search of the update)."""
         c = self.config
         n = adv.size
         adv = adv.reshape(n)
@@ -374,11 +374,10 @@ class Trainer(Learner):
             adv = normalize_advantages(adv)
         x = traj.obs.reshape(n, self.obs_dim)
         mask = self.legal(traj.mask.reshape(n, self.num_actions))
-        ordered = ogb.sort_batch(x)  # once: the thresholds and the rule search both use it
-        props = propositions.quantile_thresholds(x, c.num_thresholds, sorted_columns=ordered.sorted_x)
+        props = propositions.restrict(propositions.quantile_thresholds(x, c.num_thresholds), self.rule_features)
         return boosting.Batch(
             x, (traj.action.reshape(n), adv, traj.log_probs.reshape(n, self.num_actions), mask),
-            jnp.full(n, 1.0 / n, jnp.float32), propositions.restrict(props, self.rule_features), ordered,
+            jnp.full(n, 1.0 / n, jnp.float32), props, ogb.candidate_extents(x, props),
         )
 
     def actor_loss(self, state: TrainState):
