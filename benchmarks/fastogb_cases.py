@@ -2,6 +2,12 @@
 
 import numpy as np
 
+from nsac_jax.core.ogb import tie_tolerance
+
+TIE_GAP = 2 * tie_tolerance(np.float64)
+"""Relative objective gap at a parting (``parting_rule``) up to which it is a tie: the search
+counts scores within ``tie_tolerance`` of the best as tied; twice that for the recomputation."""
+
 
 def make_data(n: int, d: int, seed: int):
     """X [n, d] standard normal; a nonlinear target for squared loss and +-1 labels for logistic."""

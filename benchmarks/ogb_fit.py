@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nsac_jax
-from benchmarks.fastogb_cases import ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
+from benchmarks.fastogb_cases import TIE_GAP, ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
 from nsac_jax.core.supervised import make_fit
 from nsac_jax.util.compat import enable_x64
 
@@ -43,7 +43,6 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 RESULTS = ROOT / "benchmarks" / "results" / "ogb_fit.json"
 NUM_RULES, REG, D = 12, 1.0, 6
-TIE_GAP = 1e-9  # relative objective gap at a parting below which it is a tie (float64 rounding)
 
 
 def timed(fn, repeats: int) -> tuple[float, object]:

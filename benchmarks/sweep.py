@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     from nsac_jax.running.sweep import run_sweep
     from nsac_jax.util.errors import UsageError
     from nsac_jax.util.files import write_json_atomic, write_text_atomic
+    from nsac_jax.util.seeds import check_seed
     from nsac_jax.util.tomlfile import read_toml
 
     try:
@@ -62,7 +63,11 @@ def main(argv=None) -> int:
             config = NSACConfig.from_dict({"env": spec.get("env", "CartPole-v1"), **spec.get("config", {})}).validate()
         except ValueError as e:
             raise UsageError(f"--grid [config]: {e}") from None
-        result = run_sweep(config, spec.get("grid", {}), int(spec.get("seeds", 1)), int(spec.get("seed", 0)),
+        try:
+            base_seed = check_seed(spec.get("seed", 0))
+        except ValueError as e:
+            raise UsageError(f"--grid: {e}") from None
+        result = run_sweep(config, spec.get("grid", {}), int(spec.get("seeds", 1)), base_seed,
                            int(spec.get("eval_episodes", 20)), args.devices, spec.get("algo", "nsac"),
                            log=lambda m: print(m, file=sys.stderr, flush=True))
     except UsageError as e:

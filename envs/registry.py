@@ -50,7 +50,7 @@ class EnvSpec:
         return len(self.action_names)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # compared and hashed by identity: a registration is its token
 class _Entry:
     factory: Callable[[], tuple[Any, Any]]
     feature_names: tuple[str, ...] | None  # None: derived from the observation space

@@ -163,7 +163,7 @@ def test_rule_policy_evaluation_compiles_once_per_env_and_shape_and_matches_a_fr
 
     spec = envs.spec("CartPole-v1")
     env, params = envs.make("CartPole-v1")
-    before = _cached_greedy_returns._cache_size()
+    sizes = []
     for seed in range(3):  # three policies of one shape (2 actions x 2 rules x 1 condition), other rules and weights
         rng = np.random.default_rng(seed)
         policy = RulePolicy("CartPole-v1", spec.feature_names, spec.action_names, [
@@ -173,7 +173,8 @@ def test_rule_policy_evaluation_compiles_once_per_env_and_shape_and_matches_a_fr
         fresh = evaluate(jax.random.key(seed), env, params,
                          lambda obs, mask, e=policy.ensemble: greedy_actions(e, obs, mask), 7, episode_limit(params))
         assert got == float(np.mean(np.asarray(fresh, np.float64)))
-    assert _cached_greedy_returns._cache_size() == before + 1  # three policies of one shape: one compilation
+        sizes.append(_cached_greedy_returns._cache_size())
+    assert sizes[0] == sizes[1] == sizes[2]  # the first compiled (or found) it; the others reused it
 
 
 def test_eval_runs_a_policy_on_an_env_with_the_same_interface_and_refuses_others():

@@ -314,7 +314,9 @@ def _own_and_given_candidates_search(width):
 
     def both(x, g_perp, basis, props):
         problem = ogb.SearchProblem(x, g_perp, basis, jnp.ones(x.shape[0], x.dtype), props, EPS, C, width)
-        return search(problem), search(problem.replace(candidates=ogb.candidate_extents(x, props)))
+        given = ogb.candidate_extents(x, props)
+        blank = given.replace(matrix=jnp.zeros_like(given.matrix))  # every refinement empty
+        return search(problem), search(problem.replace(candidates=given)), search(problem.replace(candidates=blank))
 
     return jax.jit(both)
 
@@ -323,13 +325,16 @@ def _own_and_given_candidates_search(width):
 @given(seed=st.integers(0, 2**31 - 1), width=st.sampled_from([1, 3]))
 def test_search_on_given_candidate_extents_is_the_same_search(seed, width):
     """A caller's ``candidate_extents(x, props)`` (built once per update) gives the very
-    conjunction a search that builds them itself finds."""
+    conjunction a search that builds them itself finds, and it is what the search reads: with
+    every candidate's extent blanked no condition is added."""
     x, props, outputs, mask, g = make_problem(seed)
     setup, *_ = _jitted()
     basis, g_perp = setup(jnp.asarray(x), jnp.asarray(outputs), jnp.asarray(mask), jnp.asarray(g))
-    own, given = jax.device_get(_own_and_given_candidates_search(width)(jnp.asarray(x), g_perp, basis, props))
+    own, given, blank = jax.device_get(_own_and_given_candidates_search(width)(jnp.asarray(x), g_perp, basis, props))
     for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(given)):
         np.testing.assert_array_equal(a, b)
+    assert not np.any(blank.cond_mask)
+    assert np.any(own.cond_mask) or not np.isfinite(own.score)
 
 
 def test_greedy_tie_goes_to_smallest_support_then_first_candidate():

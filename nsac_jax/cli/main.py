@@ -217,7 +217,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
                     "most --max-drop on them (the last kept policy that does is written), so the pruning does not "
                     "overfit its own episodes; 0: off. Not on an env with an exact return")
     pr.add_argument("--validation-seed", type=_seed, default=None,
-                    help="seed of the validation episodes, not --seed (None: --seed + 2, so that --seed + 1 "
+                    help="seed of the validation episodes, not --seed (None: --seed + 2 mod 2^32, so that --seed + 1 "
                     "stays free for a held-out `nsac eval`)")
     pr.add_argument("--out", required=True, help="output policy file")
 

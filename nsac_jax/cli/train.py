@@ -17,6 +17,7 @@ from nsac_jax.running.learners import ALGOS
 from nsac_jax.running.runner import RunSettings, TrainingStopped, train_and_write
 from nsac_jax.util.errors import UsageError
 from nsac_jax.util.files import write_json_atomic
+from nsac_jax.util.seeds import check_seed
 from nsac_jax.util.tomlfile import read_toml
 
 CONFIG_FLAGS = {  # nsac train flag -> (config field, what it sets)
@@ -69,6 +70,10 @@ def _resume_settings(args) -> tuple[object, dict]:
     except (OSError, json.JSONDecodeError) as e:
         raise UsageError(f"--resume: cannot read {folder / 'config.json'} ({e})") from None
     run = {k: saved.pop(k) for k in RUN_FIELDS if k in saved}
+    try:
+        check_seed(run.get("seed", 0))
+    except ValueError as e:
+        raise UsageError(f"--resume: {folder / 'config.json'}: {e}") from None
     algo = run.get("algo", "nsac")
     if algo not in ALGOS:
         raise UsageError(f"--resume: {folder / 'config.json'} names an unknown algo {algo!r}")

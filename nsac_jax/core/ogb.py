@@ -153,7 +153,8 @@ def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: Ca
     ``candidates^T (extent * stats)`` [d*T*2, M+1+K] (one matrix product).
     """
     m = stats.num_gradients
-    sums = candidates.matrix.T @ (extent[:, None] * stats.columns)
+    # full precision: a GPU's default float32 matmul (TF32) would round the scores far past the tie tolerance
+    sums = jnp.matmul(candidates.matrix.T, extent[:, None] * stats.columns, precision=jax.lax.Precision.HIGHEST)
     parent = jnp.sum(extent)
     scores = _objective(sums[:, :m], sums[:, m], sums[:, m + 1:], eps, parent)
     valid = jnp.stack([props.le_valid, props.ge_valid], axis=-1).reshape(-1)
@@ -163,7 +164,7 @@ def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: Ca
 def candidate_rank(candidates: CandidateExtents, valid: jax.Array) -> jax.Array:
     """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
     samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
-    support = valid.astype(candidates.matrix.dtype) @ candidates.matrix
+    support = jnp.matmul(valid.astype(candidates.matrix.dtype), candidates.matrix, precision=jax.lax.Precision.HIGHEST)
     order = jnp.argsort(support, stable=True)
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
@@ -249,7 +250,7 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
         # a refinement must beat the parent by more than a tie (``first_best``): in the same
         # objective it only adds a condition
         bar = conj.score + tie_tolerance(scores.dtype) * jnp.abs(conj.score)
-        improves = scores[best] > jnp.where(jnp.isfinite(conj.score), bar, conj.score)
+        improves = jnp.max(scores) > jnp.where(jnp.isfinite(conj.score), bar, conj.score)  # best taken: a tie of the max
         feature, threshold, sign = _decode(best, props)
         conj = Conjunction(
             features=conj.features.at[c].set(jnp.where(improves, feature, 0)),

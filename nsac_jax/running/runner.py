@@ -294,9 +294,9 @@ def _greedy_returns(key: jax.Array, ensemble, env, params, episodes: int, masked
 def _cached_greedy_returns(key: jax.Array, ensemble, env_id: str, registration, episodes: int,
                            masked: bool) -> jax.Array:
     """``_greedy_returns`` on a jittable env, compiled once per env (``registration``: the id's
-    ``envs.registration`` token), episode count and ensemble shape (the rules and weights are
-    arguments, not constants), so that evaluating many policy files, or one policy many times as
-    pruning does, compiles once."""
+    ``envs.registration`` token), episode count, mask flag and ensemble shape (the rules and
+    weights are arguments, not constants): evaluating many policy files of one shape, or one
+    policy's weights many times, compiles once. jax keeps each compilation for the process."""
     return _greedy_returns(key, ensemble, *envs.make(env_id), episodes, masked)
 
 
