@@ -57,6 +57,20 @@ def fastogb_extents(model, x: np.ndarray) -> np.ndarray:
     return np.stack(columns, 1)
 
 
+def ensemble_conditions(ensemble, k: int) -> list[tuple[int, float, float]]:
+    """Rule ``k``'s conditions of a single-output ensemble, in the order the search added them:
+    (feature, sign, threshold), the test ``sign * x_feature <= sign * threshold``."""
+    f, t, s, cm = (np.asarray(a)[0, k] for a in (ensemble.features, ensemble.thresholds, ensemble.signs,
+                                                 ensemble.cond_mask))
+    return [(int(f[c]), float(s[c]), float(t[c])) for c in np.flatnonzero(cm)]
+
+
+def fastogb_conditions(model, k: int) -> list[tuple[int, float, float]]:
+    """Rule ``k``'s conditions of a fitted fastogb model, in the same form."""
+    return [(p.column_index, 1.0 if p.constraint.op == "<=" else -1.0, float(p.constraint.value))
+            for p in model.rules_[k].q.props]
+
+
 def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.ndarray:
     """Per-sample gradient [n] of the loss at the exact refit of rule outputs q [n, k] (float64
     Newton on ``sum_i l_i + (reg/2)||w||^2``, the fit's objective)."""
@@ -78,7 +92,7 @@ def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.n
 
 
 def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.ndarray, loss: str, reg: float,
-                 eps: float = 1e-4) -> dict | None:
+                 eps: float = 1e-4, x: np.ndarray | None = None, conditions=None) -> dict | None:
     """Where two greedy OGB paths (rule outputs [n, K], 0/1) part, and the objective of each
     side's rule there, computed in float64 numpy from their common prefix.
 
@@ -86,7 +100,15 @@ def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.nd
     "reference": objective, "relative_gap": (reference - ours) / reference}``, or None where every
     rule is the same. Two valid greedy paths part only at a tie, a relative gap at rounding level:
     typically two extents that differ by a vector in the span of the earlier rules (the same
-    objective; with ``reg`` > 0 not the same refit, so the later rules may differ too)."""
+    objective; with ``reg`` > 0 not the same refit, so the later rules may differ too).
+
+    With ``x`` [n, d] and ``conditions(side, k)`` (side "ours" or "reference" -> that rule's
+    conditions in search order, ``ensemble_conditions``/``fastogb_conditions``), it also says where
+    the two conjunction searches part: ``search_depth`` (the first condition that differs, or
+    that only one side added) and ``step_gap``, the relative gap between the two sides'
+    objectives right after that step (a side that stopped keeps its parent's). A greedy search
+    that part there at a tie (a step gap at rounding level) may end far apart: one side accepts
+    a refinement that only ties its parent and refines on, the other stops."""
     ours, ref = np.asarray(x_extents_ours, float), np.asarray(x_extents_ref, float)
     for k in range(ours.shape[1]):
         if np.array_equal(ours[:, k], ref[:, k]):
@@ -101,5 +123,33 @@ def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.nd
             return float(abs(g_perp @ q) / (np.sqrt(q_perp @ q_perp) + eps))
 
         mine, theirs = objective(ours[:, k]), objective(ref[:, k])
-        return {"rule": k, "ours": mine, "reference": theirs, "relative_gap": (theirs - mine) / theirs}
+        parting = {"rule": k, "ours": mine, "reference": theirs, "relative_gap": (theirs - mine) / theirs}
+        if conditions is not None:
+            parting.update(_search_parting(x, conditions("ours", k), conditions("reference", k), objective))
+        return parting
+    return None
+
+
+def _search_parting(x, ours: list, theirs: list, objective) -> dict:
+    """First depth where two conjunctions' conditions differ, and the relative gap of the two
+    sides' objectives after that step (``parting_rule``)."""
+    depth = 0
+    while depth < min(len(ours), len(theirs)) and ours[depth] == theirs[depth]:
+        depth += 1
+
+    def value_after(conds):
+        extent = np.ones(x.shape[0])
+        for f, s, t in conds[:depth + 1]:
+            extent = extent * (s * x[:, f] <= s * t)
+        return objective(extent)
+
+    mine, their = value_after(ours), value_after(theirs)
+    return {"search_depth": depth, "step_gap": (their - mine) / their}
+
+
+def tie(parting: dict | None) -> bool:
+    """Whether the paths part at a tie (``parting_rule``): between the two rules, or at the step
+    where their conjunction searches part."""
+    return parting is not None and (abs(parting["relative_gap"]) <= TIE_GAP
+                                    or abs(parting.get("step_gap", np.inf)) <= TIE_GAP)
     return None

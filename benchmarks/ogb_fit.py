@@ -35,7 +35,16 @@ import jax.numpy as jnp
 import numpy as np
 
 import nsac_jax
-from benchmarks.fastogb_cases import TIE_GAP, ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
+from benchmarks.fastogb_cases import (
+    ensemble_conditions,
+    ensemble_extents,
+    fastogb_conditions,
+    fastogb_extents,
+    fastogb_fit,
+    make_data,
+    parting_rule,
+    tie,
+)
 from nsac_jax.core.supervised import make_fit
 from nsac_jax.util.compat import enable_x64
 
@@ -75,7 +84,7 @@ def single_fit(n: int, loss: str, seed: int, max_conditions: int, repeats: int) 
     fastogb_fit(x, y, loss, NUM_RULES, REG)  # warm-up: numba kernels
     ref_s, ref = timed(lambda: fastogb_fit(x, y, loss, NUM_RULES, REG), repeats)
     ref_risk = np.asarray(ref.loss_history_)
-    parting = parting_rule(ensemble_extents(jax.device_get(model.ensemble), x), fastogb_extents(ref, x), y, loss, REG)
+    parting = _parting(jax.device_get(model.ensemble), ref, x, y, loss)
     return {
         "n": n, "d": D, "loss": loss, "seed": seed,
         "ours_seconds": ours_s, "ours_compile_seconds": max(first - ours_s, 0.0),
@@ -103,9 +112,9 @@ def batch_fit(n: int, loss: str, batch: int, max_conditions: int, repeats: int) 
     ref_s = time.perf_counter() - start
     refs = [np.asarray(m.loss_history_) for m in models]
     diffs = [rel_diff(risk[i], refs[i]) for i in range(batch)]
-    partings = [parting_rule(ensemble_extents(jax.tree.map(lambda leaf, i=i: leaf[i], ensembles), xs[i]),
-                             fastogb_extents(models[i], xs[i]), ys[i], loss, REG) for i in range(batch)]
-    at_tie = [p for p in partings if p is not None and abs(p["relative_gap"]) < TIE_GAP]
+    partings = [_parting(jax.tree.map(lambda leaf, i=i: leaf[i], ensembles), models[i], xs[i], ys[i], loss)
+                for i in range(batch)]
+    at_tie = [p for p in partings if tie(p)]
     return {
         "n": n, "d": D, "loss": loss, "batch": batch,
         "ours_seconds": ours_s, "ours_compile_seconds": compile_s, "fastogb_seconds": ref_s,
@@ -162,8 +171,7 @@ def main(argv=None) -> None:
         "single": singles, "batch": batches,
         "targets": {
             "equal_risk (max rel diff < 1e-6)": all(r["risk_max_rel_diff"] < 1e-6 for r in singles),
-            "equal_path_where_no_tie": all(r["parting"] is None or abs(r["parting"]["relative_gap"]) < TIE_GAP
-                                           for r in singles)
+            "equal_path_where_no_tie": all(r["parting"] is None or tie(r["parting"]) for r in singles)
             and all(r["fits_parting_otherwise"] == 0 for r in batches),
             "single_fit_no_slower": all(r["speedup"] >= 1.0 for r in singles),
             "batch_2x_faster": all(r["speedup"] >= 2.0 for r in batches),
@@ -179,10 +187,19 @@ def main(argv=None) -> None:
     print(f"\ntargets: {record['targets']}\nwrote {args.out}")
 
 
+def _parting(ensemble, model, x, y, loss) -> dict | None:
+    """Where our fit's path ([1, K, C] ensemble) parts from fastogb's ``model`` (``parting_rule``)."""
+    return parting_rule(ensemble_extents(ensemble, x), fastogb_extents(model, x), y, loss, REG, x=x,
+                        conditions=lambda side, k: (ensemble_conditions(ensemble, k) if side == "ours"
+                                                    else fastogb_conditions(model, k)))
+
+
 def _paths(parting: dict | None) -> str:
     if parting is None:
         return "same"
-    return f"part at rule {parting['rule'] + 1}, objective gap {parting['relative_gap']:.1e}"
+    return (f"part at rule {parting['rule'] + 1} (objective gap {parting['relative_gap']:.1e}; searches part at "
+            f"condition {parting['search_depth'] + 1}, gap {parting['step_gap']:.1e}): "
+            f"{'a tie' if tie(parting) else 'NOT a tie'}")
 
 
 def _version(name: str) -> str | None:

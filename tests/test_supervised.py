@@ -11,7 +11,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import nsac_jax
-from benchmarks.fastogb_cases import TIE_GAP, ensemble_extents, fastogb_extents, fastogb_fit, make_data, parting_rule
+from benchmarks.fastogb_cases import (
+    ensemble_conditions,
+    ensemble_extents,
+    fastogb_conditions,
+    fastogb_extents,
+    fastogb_fit,
+    make_data,
+    parting_rule,
+    tie,
+)
 from nsac_jax.core import rules as rules_lib
 from nsac_jax.core.rule_text import Condition, Rule, ensemble_rules, format_rule, simplify
 from nsac_jax.core.supervised import RuleModel, make_fit
@@ -58,14 +67,17 @@ def test_fastogb_parity(seed, n, d, loss):
     ref_risk = np.asarray(ref.loss_history_)
     assert ref_risk.shape == (NUM_RULES,) and ours.risk_path.shape == (NUM_RULES,)
     ours_ext, ref_ext = ensemble_extents(jax.device_get(ours.ensemble), x), fastogb_extents(ref, x)
-    parting = parting_rule(ours_ext, ref_ext, y, loss, 1.0)
+    ens = jax.device_get(ours.ensemble)
+    parting = parting_rule(ours_ext, ref_ext, y, loss, 1.0, x=x, conditions=lambda side, k: (
+        ensemble_conditions(ens, k) if side == "ours" else fastogb_conditions(ref, k)))
     agree = NUM_RULES if parting is None else parting["rule"]
     # The same path (rules equal, or a structural tie that keeps the span) up to the parting ...
     rel = np.abs(ours.risk_path - ref_risk) / np.abs(ref_risk)
     assert np.max(rel[:agree], initial=0.0) < 1e-6, (agree, rel, ours.risk_path, ref_risk)
     if parting is not None:
-        # ... and there both rules are greedy choices of the same objective: a tie, not a worse rule
-        assert abs(parting["relative_gap"]) <= TIE_GAP, parting
+        # ... and there both rules are greedy choices of the same objective, or the two conjunction
+        # searches part at a tie: not a worse rule
+        assert tie(parting), parting
     ref_w = np.array([r.y for r in ref.rules_])
     ours_w = np.asarray(ours.ensemble.weights)[0]
     if np.array_equal(ours_ext, ref_ext):
