@@ -107,7 +107,7 @@ def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.nd
     the two conjunction searches part: ``search_depth`` (the first condition that differs, or
     that only one side added) and ``step_gap``, the relative gap between the two sides'
     objectives right after that step (a side that stopped keeps its parent's). A greedy search
-    that part there at a tie (a step gap at rounding level) may end far apart: one side accepts
+    that parts there at a tie (a step gap at rounding level) may end far apart: one side accepts
     a refinement that only ties its parent and refines on, the other stops."""
     ours, ref = np.asarray(x_extents_ours, float), np.asarray(x_extents_ref, float)
     for k in range(ours.shape[1]):
@@ -152,4 +152,3 @@ def tie(parting: dict | None) -> bool:
     where their conjunction searches part."""
     return parting is not None and (abs(parting["relative_gap"]) <= TIE_GAP
                                     or abs(parting.get("step_gap", np.inf)) <= TIE_GAP)
-    return None

@@ -13,7 +13,7 @@ after a compiling one:
 | --- | --- |
 | rollout | ``Trainer.rollout``: S steps of E envs with the rule policy (sampling, log-probs, env steps) |
 | critic | ``Trainer.critic_update``: values, advantages and the critic's Adam epochs |
-| thresholds | ``Trainer.actor_batch``: the boosting batch, mostly per-feature quantile thresholds |
+| thresholds | ``Trainer.actor_batch``: the boosting batch, mostly per-feature quantile thresholds and the candidates' extents |
 | gradient | ``boosting.score_gradient``: per-sample gradient of the policy loss w.r.t. the scores |
 | search | ``boosting.search_rules``: the OGB search of one rule per action (basis, projection, conjunctions) |
 | refit | ``boosting.refit_weights``: one fully corrective Newton refit |
