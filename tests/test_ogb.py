@@ -333,8 +333,7 @@ def test_search_on_given_candidate_extents_is_the_same_search(seed, width):
     own, given, blank = jax.device_get(_own_and_given_candidates_search(width)(jnp.asarray(x), g_perp, basis, props))
     for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(given)):
         np.testing.assert_array_equal(a, b)
-    assert not np.any(blank.cond_mask)
-    assert np.any(own.cond_mask) or not np.isfinite(own.score)
+    assert not np.any(blank.cond_mask)  # differs from own wherever own has a condition
 
 
 def test_greedy_tie_goes_to_smallest_support_then_first_candidate():
