@@ -91,10 +91,11 @@ def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.n
     return 2.0 * (s - y) if loss == "squared" else -y / (1.0 + np.exp(y * s))
 
 
-def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.ndarray, loss: str, reg: float,
-                 eps: float = 1e-4, x: np.ndarray | None = None, conditions=None) -> dict | None:
-    """Where two greedy OGB paths (rule outputs [n, K], 0/1) part, and the objective of each
-    side's rule there, computed in float64 numpy from their common prefix.
+def parting_rule(ensemble, model, x: np.ndarray, y: np.ndarray, loss: str, reg: float,
+                 eps: float = 1e-4) -> dict | None:
+    """Where our fit's greedy OGB path (its ``[1, K, C]`` ensemble) and fastogb's (``model``)
+    part on the data ``x`` [n, d], ``y`` [n], and the objective of each side's rule there,
+    computed in float64 numpy from their common prefix.
 
     The first ``k`` whose extents differ is the parting: -> ``{"rule": k, "ours": objective,
     "reference": objective, "relative_gap": (reference - ours) / reference}``, or None where every
@@ -102,14 +103,12 @@ def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.nd
     typically two extents that differ by a vector in the span of the earlier rules (the same
     objective; with ``reg`` > 0 not the same refit, so the later rules may differ too).
 
-    With ``x`` [n, d] and ``conditions(side, k)`` (side "ours" or "reference" -> that rule's
-    conditions in search order, ``ensemble_conditions``/``fastogb_conditions``), it also says where
-    the two conjunction searches part: ``search_depth`` (the first condition that differs, or
+    It also says where the two conjunction searches part: ``search_depth`` (the first condition that differs, or
     that only one side added) and ``step_gap``, the relative gap between the two sides'
     objectives right after that step (a side that stopped keeps its parent's). A greedy search
     that parts there at a tie (a step gap at rounding level) may end far apart: one side accepts
     a refinement that only ties its parent and refines on, the other stops."""
-    ours, ref = np.asarray(x_extents_ours, float), np.asarray(x_extents_ref, float)
+    ours, ref = ensemble_extents(ensemble, x).astype(float), fastogb_extents(model, x).astype(float)
     for k in range(ours.shape[1]):
         if np.array_equal(ours[:, k], ref[:, k]):
             continue
@@ -124,8 +123,7 @@ def parting_rule(x_extents_ours: np.ndarray, x_extents_ref: np.ndarray, y: np.nd
 
         mine, theirs = objective(ours[:, k]), objective(ref[:, k])
         parting = {"rule": k, "ours": mine, "reference": theirs, "relative_gap": (theirs - mine) / theirs}
-        if conditions is not None:
-            parting.update(_search_parting(x, conditions("ours", k), conditions("reference", k), objective))
+        parting.update(_search_parting(x, ensemble_conditions(ensemble, k), fastogb_conditions(model, k), objective))
         return parting
     return None
 

@@ -35,16 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nsac_jax
-from benchmarks.fastogb_cases import (
-    ensemble_conditions,
-    ensemble_extents,
-    fastogb_conditions,
-    fastogb_extents,
-    fastogb_fit,
-    make_data,
-    parting_rule,
-    tie,
-)
+from benchmarks.fastogb_cases import fastogb_fit, make_data, parting_rule, tie
 from nsac_jax.core.supervised import make_fit
 from nsac_jax.util.compat import enable_x64
 
@@ -84,7 +75,7 @@ def single_fit(n: int, loss: str, seed: int, max_conditions: int, repeats: int) 
     fastogb_fit(x, y, loss, NUM_RULES, REG)  # warm-up: numba kernels
     ref_s, ref = timed(lambda: fastogb_fit(x, y, loss, NUM_RULES, REG), repeats)
     ref_risk = np.asarray(ref.loss_history_)
-    parting = _parting(jax.device_get(model.ensemble), ref, x, y, loss)
+    parting = parting_rule(jax.device_get(model.ensemble), ref, x, y, loss, REG)
     return {
         "n": n, "d": D, "loss": loss, "seed": seed,
         "ours_seconds": ours_s, "ours_compile_seconds": max(first - ours_s, 0.0),
@@ -112,7 +103,7 @@ def batch_fit(n: int, loss: str, batch: int, max_conditions: int, repeats: int) 
     ref_s = time.perf_counter() - start
     refs = [np.asarray(m.loss_history_) for m in models]
     diffs = [rel_diff(risk[i], refs[i]) for i in range(batch)]
-    partings = [_parting(jax.tree.map(lambda leaf, i=i: leaf[i], ensembles), models[i], xs[i], ys[i], loss)
+    partings = [parting_rule(jax.tree.map(lambda leaf, i=i: leaf[i], ensembles), models[i], xs[i], ys[i], loss, REG)
                 for i in range(batch)]
     at_tie = [p for p in partings if tie(p)]
     return {
@@ -185,13 +176,6 @@ def main(argv=None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2) + "\n")
     print(f"\ntargets: {record['targets']}\nwrote {args.out}")
-
-
-def _parting(ensemble, model, x, y, loss) -> dict | None:
-    """Where our fit's path ([1, K, C] ensemble) parts from fastogb's ``model`` (``parting_rule``)."""
-    return parting_rule(ensemble_extents(ensemble, x), fastogb_extents(model, x), y, loss, REG, x=x,
-                        conditions=lambda side, k: (ensemble_conditions(ensemble, k) if side == "ours"
-                                                    else fastogb_conditions(model, k)))
 
 
 def _paths(parting: dict | None) -> str:

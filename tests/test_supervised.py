@@ -12,9 +12,7 @@ from hypothesis import strategies as st
 
 import nsac_jax
 from benchmarks.fastogb_cases import (
-    ensemble_conditions,
     ensemble_extents,
-    fastogb_conditions,
     fastogb_extents,
     fastogb_fit,
     make_data,
@@ -67,9 +65,7 @@ def test_fastogb_parity(seed, n, d, loss):
     ref_risk = np.asarray(ref.loss_history_)
     assert ref_risk.shape == (NUM_RULES,) and ours.risk_path.shape == (NUM_RULES,)
     ours_ext, ref_ext = ensemble_extents(jax.device_get(ours.ensemble), x), fastogb_extents(ref, x)
-    ens = jax.device_get(ours.ensemble)
-    parting = parting_rule(ours_ext, ref_ext, y, loss, 1.0, x=x, conditions=lambda side, k: (
-        ensemble_conditions(ens, k) if side == "ours" else fastogb_conditions(ref, k)))
+    parting = parting_rule(jax.device_get(ours.ensemble), ref, x, y, loss, 1.0)
     agree = NUM_RULES if parting is None else parting["rule"]
     # The same path (rules equal, or a structural tie that keeps the span) up to the parting ...
     rel = np.abs(ours.risk_path - ref_risk) / np.abs(ref_risk)

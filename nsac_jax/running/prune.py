@@ -51,12 +51,11 @@ import numpy as np
 import envs
 from nsac_jax.core import rules as rules_lib
 from nsac_jax.core.refit import newton_refit
-from nsac_jax.learning.evaluate import episode_limit, evaluate
 from nsac_jax.policies.canonical import SharedRule
 from nsac_jax.policies.policy import RulePolicy
-from nsac_jax.running.runner import checked_spec, policy_return
+from nsac_jax.running.runner import checked_spec, greedy_rollouts, policy_return
 from nsac_jax.running.visited import visited_states
-from nsac_jax.util.seeds import MAX_SEED, check_seed, seed_key
+from nsac_jax.util.seeds import MAX_SEED, check_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,7 +174,7 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     outputs = rules_lib.rule_outputs(ensemble, jnp.asarray(states))  # [N, A, K], 0 where a rule does not weigh a
     params = np.array([len(r.conditions) + r.num_weights for r in rules])  # [K]
     env, env_params = envs.make(env_id)
-    limit = episode_limit(env_params)
+    rollouts = None if exact else greedy_rollouts(env_id, episodes, seed, policy.action_mask)
 
     # the state sample enters as arguments, not as constants XLA would fold at compile time
     fit = jax.jit(lambda weights, rule_mask, outputs, probs: newton_refit(
@@ -184,20 +183,14 @@ def prune_policy(policy: RulePolicy, env_id: str, max_drop: float = 0.0, episode
     def refit(weights, rule_mask):
         return fit(weights, rule_mask, outputs, jnp.asarray(target_probs))
 
-    @jax.jit
-    def rollout_return(weights, rule_mask):
-        ens = ensemble.replace(weights=weights, rule_mask=rule_mask)
-        return jnp.mean(evaluate(seed_key(seed), env, env_params,
-                                 lambda obs, mask: rules_lib.greedy_actions(ens, obs, mask), episodes, limit,
-                                 policy.action_mask))
-
     greedy_on = jax.jit(lambda weights, rule_mask, obs: rules_lib.greedy_actions(
         ensemble.replace(weights=weights, rule_mask=rule_mask), obs))
 
     def greedy_return(weights, rule_mask) -> float:
         if exact:
             return env.exact_return(env_params, lambda obs: greedy_on(weights, rule_mask, obs))
-        return float(rollout_return(weights, rule_mask))
+        # the same rollout and float64 mean as policy_return, which measured the bound
+        return float(rollouts(ensemble.replace(weights=jnp.asarray(weights), rule_mask=jnp.asarray(rule_mask))).mean())
 
     def as_policy(weights: np.ndarray, keep: np.ndarray) -> RulePolicy:
         kept = [SharedRule(r.conditions, tuple(float(w) for w in weights[:, k])) for k, r in enumerate(rules) if keep[k]]

@@ -18,6 +18,7 @@ import math
 import signal
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -26,7 +27,7 @@ import numpy as np
 
 import envs
 from envs import host_env
-from nsac_jax.core.rules import greedy_actions
+from nsac_jax.core.rules import RuleEnsemble, greedy_actions
 from nsac_jax.learning.evaluate import episode_limit, evaluate, evaluate_host_policy
 from nsac_jax.policies.policy import RulePolicy, same_names
 from nsac_jax.policies.tree_policy import FORMAT as TREE_FORMAT
@@ -300,6 +301,22 @@ def _cached_greedy_returns(key: jax.Array, ensemble, env_id: str, registration, 
     return _greedy_returns(key, ensemble, *envs.make(env_id), episodes, masked)
 
 
+def greedy_rollouts(env_id: str, episodes: int, seed: int, masked: bool) -> Callable[[RuleEnsemble], np.ndarray]:
+    """``ensemble [A, K, C] -> returns [episodes]`` (float64): the greedy returns of rule ensembles
+    on ``episodes`` episodes of ``seed``. On a jittable env the rollout is compiled once per env
+    registration, episode count, mask flag and ensemble shape for the process
+    (``_cached_greedy_returns``); on a host-callback env once per returned function, whose env
+    (and its workers) it holds."""
+    key = seed_key(seed)
+    if not envs.spec(env_id).host_bound:
+        registration = envs.registration(env_id)
+        return lambda ensemble: np.asarray(
+            _cached_greedy_returns(key, ensemble, env_id, registration, episodes, masked), np.float64)
+    env, params = envs.make(env_id)
+    run = jax.jit(lambda ensemble: _greedy_returns(key, ensemble, env, params, episodes, masked))
+    return lambda ensemble: np.asarray(run(ensemble), np.float64)
+
+
 def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     """Greedy evaluation of a loaded policy (a ``RulePolicy``, jitted, or any object with numpy
     ``act(obs [M, d])``, such as a Q-table, stepped from the host) on ``env_id``. A policy made
@@ -308,13 +325,8 @@ def evaluate_policy_file(policy, env_id: str, episodes: int, seed: int) -> dict:
     ``sinergym:Eplus-5zone-hot-discrete-v1``); the result then names ``policy_env``."""
     spec = checked_spec(policy, env_id)
     masked = bool(getattr(policy, "action_mask", False))
-    if isinstance(policy, RulePolicy) and not spec.host_bound:
-        returns = _cached_greedy_returns(seed_key(seed), policy.ensemble, env_id, envs.registration(env_id),
-                                         episodes, masked)
-    elif isinstance(policy, RulePolicy):  # a host-callback env: its workers live as long as this call
-        env, params = envs.make(env_id)
-        returns = jax.jit(lambda k, ens: _greedy_returns(k, ens, env, params, episodes, masked))(
-            seed_key(seed), policy.ensemble)
+    if isinstance(policy, RulePolicy):
+        returns = greedy_rollouts(env_id, episodes, seed, masked)(policy.ensemble)
     else:
         env, params = envs.make(env_id)
         returns = evaluate_host_policy(seed_key(seed), env, params, policy.act, episodes, episode_limit(params),
