@@ -66,7 +66,9 @@ def ensemble_conditions(ensemble, k: int) -> list[tuple[int, float, float]]:
 
 
 def fastogb_conditions(model, k: int) -> list[tuple[int, float, float]]:
-    """Rule ``k``'s conditions of a fitted fastogb model, in the same form."""
+    """Rule ``k``'s conditions of a fitted fastogb model, in the same form, in the order fastogb
+    stores them: sorted by their text (its ``Conjunction`` sorts them), not the search's order
+    (``search_order`` recovers that)."""
     return [(p.column_index, 1.0 if p.constraint.op == "<=" else -1.0, float(p.constraint.value))
             for p in model.rules_[k].q.props]
 
@@ -75,7 +77,7 @@ def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.n
     """Per-sample gradient [n] of the loss at the exact refit of rule outputs q [n, k] (float64
     Newton on ``sum_i l_i + (reg/2)||w||^2``, the fit's objective)."""
     w = np.zeros(q.shape[1])
-    for _ in range(100):
+    for _ in range(100 if q.shape[1] else 0):
         s = q @ w
         if loss == "squared":
             d1, d2 = 2.0 * (s - y), np.full_like(s, 2.0)
@@ -89,6 +91,21 @@ def _refit_gradient(q: np.ndarray, y: np.ndarray, loss: str, reg: float) -> np.n
             break
     s = q @ w
     return 2.0 * (s - y) if loss == "squared" else -y / (1.0 + np.exp(y * s))
+
+
+def next_rule_objective(prefix: np.ndarray, y: np.ndarray, loss: str, reg: float, eps: float = 1e-4):
+    """The OGB objective of a next rule after the rules with 0/1 outputs ``prefix`` [n, k], in
+    float64 numpy: ``q [n] -> |g_perp . q| / (||q_perp|| + eps)``, ``g`` the loss's gradient at
+    the exact refit of ``prefix``, ``_perp`` off its span."""
+    g = _refit_gradient(prefix, y, loss, reg)
+    basis = np.linalg.qr(prefix)[0] if prefix.shape[1] else np.zeros((len(y), 0))
+    g_perp = g - basis @ (basis.T @ g)
+
+    def objective(q: np.ndarray) -> float:
+        q_perp = q - basis @ (basis.T @ q)
+        return float(abs(g_perp @ q) / (np.sqrt(q_perp @ q_perp) + eps))
+
+    return objective
 
 
 def parting_rule(ensemble, model, x: np.ndarray, y: np.ndarray, loss: str, reg: float,
@@ -112,20 +129,34 @@ def parting_rule(ensemble, model, x: np.ndarray, y: np.ndarray, loss: str, reg: 
     for k in range(ours.shape[1]):
         if np.array_equal(ours[:, k], ref[:, k]):
             continue
-        prefix = ref[:, :k]
-        g = _refit_gradient(prefix, y, loss, reg)
-        basis = np.linalg.qr(prefix)[0] if k else np.zeros((len(y), 0))
-        g_perp = g - basis @ (basis.T @ g)
-
-        def objective(q):
-            q_perp = q - basis @ (basis.T @ q)
-            return float(abs(g_perp @ q) / (np.sqrt(q_perp @ q_perp) + eps))
-
+        objective = next_rule_objective(ref[:, :k], y, loss, reg, eps)
         mine, theirs = objective(ours[:, k]), objective(ref[:, k])
         parting = {"rule": k, "ours": mine, "reference": theirs, "relative_gap": (theirs - mine) / theirs}
-        parting.update(_search_parting(x, ensemble_conditions(ensemble, k), fastogb_conditions(model, k), objective))
+        mine_conditions = ensemble_conditions(ensemble, k)
+        theirs_conditions = search_order(x, fastogb_conditions(model, k), objective, mine_conditions)
+        parting.update(_search_parting(x, mine_conditions, theirs_conditions, objective))
         return parting
     return None
+
+
+def search_order(x: np.ndarray, conditions: list, objective, prefer: list = ()) -> list:
+    """A greedy conjunction's ``conditions`` (as ``ensemble_conditions`` gives them) in the order
+    the search added them, recovered by replaying it on ``x`` [n, d]: each step takes, of the
+    conditions left, the one whose extent (with those taken so far) has the highest
+    ``objective``; within ``TIE_GAP`` of it, one in ``prefer`` (our side's conditions) if any.
+    Each greedy step took the best of all candidates, so in particular of the conditions left:
+    the replay takes it, or one tied with it (the same objective after that step)."""
+    extent, left, order = np.ones(x.shape[0]), list(conditions), []
+    while left:
+        values = [objective(extent * (s * x[:, f] <= s * t)) for f, s, t in left]
+        best = max(values)
+        tied = [c for c, v in zip(left, values) if v >= best - TIE_GAP * abs(best)]
+        pick = next((c for c in tied if c in prefer), tied[0])
+        f, s, t = pick
+        order.append(pick)
+        left.remove(pick)
+        extent = extent * (s * x[:, f] <= s * t)
+    return order
 
 
 def _search_parting(x, ours: list, theirs: list, objective) -> dict:

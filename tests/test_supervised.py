@@ -15,8 +15,11 @@ from benchmarks.fastogb_cases import (
     ensemble_extents,
     fastogb_extents,
     fastogb_fit,
+    ensemble_conditions,
     make_data,
+    next_rule_objective,
     parting_rule,
+    search_order,
     tie,
 )
 from nsac_jax.core import rules as rules_lib
@@ -88,6 +91,48 @@ def parity_model():
     """A model with the settings and shape of a parity case, so it costs no extra compilation."""
     x, y, _ = make_data(1000, 4, 0)
     return x, nsac_jax.fit_rule_ensemble(x, y, num_rules=NUM_RULES, max_conditions=MAX_CONDITIONS)
+
+
+def test_search_order_recovers_the_greedy_order_from_sorted_conditions(parity_model):
+    """fastogb keeps a rule's conditions sorted by their text; ``search_order`` replays the greedy
+    search to put them back in the order it added them. On our own fit, whose order is known,
+    the replay of every multi-condition rule's sorted (and reversed) conditions gives that order
+    back, or one whose objective after every step is the same (a tie)."""
+    x, model = parity_model
+    ensemble = jax.device_get(model.ensemble)
+    outputs = ensemble_extents(ensemble, x).astype(float)
+    y = make_data(1000, 4, 0)[1]
+    checked = 0
+    for k in range(NUM_RULES):
+        conditions = ensemble_conditions(ensemble, k)
+        if len(conditions) < 2:
+            continue
+        objective = next_rule_objective(outputs[:, :k], y, "squared", 1.0)
+
+        def path(order):
+            extent, values = np.ones(len(x)), []
+            for f, s, t in order:
+                extent = extent * (s * x[:, f] <= s * t)
+                values.append(objective(extent))
+            return np.array(values)
+
+        for shuffled in (sorted(conditions, key=str), conditions[::-1]):
+            replayed = search_order(x, shuffled, objective)
+            assert sorted(replayed) == sorted(conditions)
+            np.testing.assert_allclose(path(replayed), path(conditions), rtol=1e-12)
+        checked += 1
+    assert checked >= 2, "the fixture's fit should have rules of several conditions"
+
+
+@pytest.mark.parametrize("loss,gradient", [("squared", lambda y: -2.0 * y), ("logistic", lambda y: -y / 2.0)])
+def test_first_rule_objective_needs_no_earlier_rules(loss, gradient):
+    """A parting at the first rule: the objective after no rules is ``|g . q| / (sqrt|q| + eps)``
+    with the gradient at score 0."""
+    x, y_sq, y_log = make_data(200, 2, 0)
+    y = y_sq if loss == "squared" else y_log
+    q = (x[:, 0] <= 0.3).astype(float)
+    expected = abs(gradient(y) @ q) / (np.sqrt(q.sum()) + 1e-4)
+    assert next_rule_objective(np.zeros((200, 0)), y, loss, 1.0)(q) == pytest.approx(expected, rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
