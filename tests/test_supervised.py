@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 import nsac_jax
 from benchmarks.fastogb_cases import (
+    ensemble_conditions,
     ensemble_extents,
     fastogb_extents,
     fastogb_fit,
-    ensemble_conditions,
     make_data,
     next_rule_objective,
     parting_rule,
