@@ -32,7 +32,7 @@ from flax import struct
 
 from nsac_jax.core import ogb, refit
 from nsac_jax.core.propositions import Propositions
-from nsac_jax.core.rules import RuleEnsemble, rule_outputs
+from nsac_jax.core.rules import RuleEnsemble, conjunction_holds, rule_outputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,9 +110,24 @@ def outputs_for(ensemble: RuleEnsemble, x: jax.Array, shared: bool) -> jax.Array
     return rule_outputs(rows, x).astype(x.dtype)
 
 
-def refit_weights(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig) -> RuleEnsemble:
-    """Fully corrective Newton refit of every used rule's weight on the batch (the rules stay)."""
-    outputs = outputs_for(ensemble, batch.x, cfg.shared)
+def slot_outputs(outputs: jax.Array, ensemble: RuleEnsemble, x: jax.Array, actions: jax.Array, slots: jax.Array,
+                 shared: bool) -> jax.Array:
+    """``outputs_for(ensemble, x, shared)`` from the outputs of an ensemble that differs from
+    ``ensemble`` only in the rules in ``slots`` [A] (one per action in ``actions`` [A]; ``shared``:
+    the same slot everywhere): only those columns are evaluated, the same way."""
+    rows = jax.tree.map(lambda leaf: leaf[actions, slots], ensemble)  # fields [A, C], rule_mask [A]
+    column = (conjunction_holds(x, rows.features, rows.thresholds, rows.signs, rows.cond_mask)
+              & rows.rule_mask).astype(outputs.dtype)  # [n, A]
+    if shared:
+        return outputs.at[:, 0, slots[0]].set(column[:, 0])
+    return outputs.at[:, actions, slots].set(column)
+
+
+def refit_weights(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig,
+                  outputs: jax.Array | None = None) -> RuleEnsemble:
+    """Fully corrective Newton refit of every used rule's weight on the batch (the rules stay);
+    ``outputs``: ``outputs_for(ensemble, batch.x, cfg.shared)`` where the caller has them."""
+    outputs = outputs_for(ensemble, batch.x, cfg.shared) if outputs is None else outputs
     weights = refit.newton_refit(
         ensemble.weights.astype(batch.x.dtype), ensemble.rule_mask, outputs, sample_loss,
         batch.targets, batch.sample_weight, cfg.reg, cfg.newton_steps,
@@ -120,27 +135,30 @@ def refit_weights(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: Search
     return ensemble.replace(weights=weights.astype(ensemble.weights.dtype))
 
 
-def ensemble_loss(ensemble: RuleEnsemble, batch: Batch, sample_loss, reg: float, shared: bool = False) -> jax.Array:
-    """Regularised loss of an ensemble on a batch."""
-    outputs = outputs_for(ensemble, batch.x, shared)
+def ensemble_loss(ensemble: RuleEnsemble, batch: Batch, sample_loss, reg: float, shared: bool = False,
+                  outputs: jax.Array | None = None) -> jax.Array:
+    """Regularised loss of an ensemble on a batch (``outputs`` as in ``refit_weights``)."""
+    outputs = outputs_for(ensemble, batch.x, shared) if outputs is None else outputs
     return refit.total_loss(
         ensemble.weights.astype(batch.x.dtype), ensemble.rule_mask, outputs, sample_loss,
         batch.targets, batch.sample_weight, reg,
     )
 
 
-def score_gradient(ensemble: RuleEnsemble, batch: Batch, sample_loss, shared: bool = False) -> jax.Array:
-    """Per-sample gradient of the loss w.r.t. each action's score: [n, A]."""
-    outputs = outputs_for(ensemble, batch.x, shared)
+def score_gradient(ensemble: RuleEnsemble, batch: Batch, sample_loss, shared: bool = False,
+                   outputs: jax.Array | None = None) -> jax.Array:
+    """Per-sample gradient of the loss w.r.t. each action's score: [n, A] (``outputs`` as in ``refit_weights``)."""
+    outputs = outputs_for(ensemble, batch.x, shared) if outputs is None else outputs
     scores = refit.scores(outputs, jnp.where(ensemble.rule_mask, ensemble.weights, 0.0).astype(outputs.dtype))
     return jax.vmap(refit.score_gradient(sample_loss))(scores, batch.targets) * batch.sample_weight[:, None]
 
 
-def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: SearchConfig) -> ogb.Conjunction:
+def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: SearchConfig,
+                 outputs: jax.Array | None = None) -> ogb.Conjunction:
     """OGB search for every action at once. grad [n, A] -> Conjunction with [A, C] fields: one
     rule per action, or (``cfg.shared``) one rule for the gradient columns of all actions, the
-    same in every row."""
-    outputs = outputs_for(ensemble, batch.x, cfg.shared)  # [n, A, K] or [n, 1, K]
+    same in every row (``outputs`` as in ``refit_weights``)."""
+    outputs = outputs_for(ensemble, batch.x, cfg.shared) if outputs is None else outputs  # [n, A, K] or [n, 1, K]
 
     def search(outputs_a, mask_a, g_a):
         """g_a [n] (one action) or [n, A] (all actions, shared basis)."""
@@ -159,43 +177,55 @@ def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: Sea
 
 @struct.dataclass
 class StepInfo:
-    """What a boosting step did: loss [], full [A], accepted [], rule scores [A]."""
+    """What a boosting step did: loss [], full [A], accepted [], rule scores [A], and the
+    returned ensemble's rule outputs on the batch (``outputs_for``: [n, A, K] or [n, 1, K])."""
 
     loss: jax.Array
     full: jax.Array
     accepted: jax.Array
     score: jax.Array
+    outputs: jax.Array
 
 
 def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig,
-               replacement_allowed=None) -> tuple[RuleEnsemble, StepInfo]:
+               replacement_allowed=None, outputs: jax.Array | None = None) -> tuple[RuleEnsemble, StepInfo]:
     """Add (or, once full, replace) one rule per action and refit; see the module docstring.
 
     ``replacement_allowed``: optional ``RuleEnsemble -> bool []``, a further condition a replacement
     must meet to be kept (the NSAC actor's bound on the KL to the rollout policy); growth into
-    free slots is always kept."""
+    free slots is always kept. ``outputs``: ``ensemble``'s rule outputs on the batch where the
+    caller has them (a fit's previous step, ``StepInfo.outputs``). The rule outputs of the
+    step's other ensembles are those with the changed slots' columns evaluated again."""
     actions = jnp.arange(ensemble.num_actions)
     slots, full = select_slots(ensemble, cfg.shared, cfg.fixed_slots)
+    outputs = outputs_for(ensemble, batch.x, cfg.shared) if outputs is None else outputs
 
-    def grow(base):
-        """OGB-search one rule per action (or one shared rule) on ``base``, put it into ``slots`` and refit."""
-        conj = search_rules(base, batch, score_gradient(base, batch, sample_loss, cfg.shared), cfg)
-        return refit_weights(set_rule(base, actions, slots, conj, jnp.isfinite(conj.score)), batch, sample_loss, cfg), conj
+    def grow(base, base_outputs):
+        """OGB-search one rule per action (or one shared rule) on ``base``, put it into ``slots`` and
+        refit. -> (ensemble, its rule outputs, the conjunctions)."""
+        grad = score_gradient(base, batch, sample_loss, cfg.shared, base_outputs)
+        conj = search_rules(base, batch, grad, cfg, base_outputs)
+        grown = set_rule(base, actions, slots, conj, jnp.isfinite(conj.score))
+        grown_outputs = slot_outputs(base_outputs, grown, batch.x, actions, slots, cfg.shared)
+        return refit_weights(grown, batch, sample_loss, cfg, grown_outputs), grown_outputs, conj
 
     if cfg.grow_only:
-        grown, conj = grow(ensemble)
-        return grown, StepInfo(ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared), full, jnp.ones((), bool), conj.score)
-    previous = refit_weights(ensemble, batch, sample_loss, cfg)
+        grown, grown_outputs, conj = grow(ensemble, outputs)
+        return grown, StepInfo(ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs), full,
+                               jnp.ones((), bool), conj.score, grown_outputs)
+    previous = refit_weights(ensemble, batch, sample_loss, cfg, outputs)
     unused = ogb.Conjunction(
         ensemble.features[actions, slots], ensemble.thresholds[actions, slots],
         ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
         jnp.zeros(ensemble.num_actions),
     )
+    reduced = set_rule(previous, actions, slots, unused, jnp.zeros_like(full))
+    reduced_outputs = slot_outputs(outputs, reduced, batch.x, actions, slots, cfg.shared)
     # The reduced ensemble starts from the previous ensemble's refit weights, which are closer to its optimum.
-    reduced = refit_weights(set_rule(previous, actions, slots, unused, jnp.zeros_like(full)), batch, sample_loss, cfg)
-    grown, conj = grow(reduced)
-    previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg, cfg.shared)
-    grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared)
+    reduced = refit_weights(reduced, batch, sample_loss, cfg, reduced_outputs)
+    grown, grown_outputs, conj = grow(reduced, reduced_outputs)
+    previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg, cfg.shared, outputs)
+    grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs)
     replacing = jnp.any(full)
     allowed = cfg.replacement | ~replacing
     better = grown_loss < previous_loss
@@ -203,5 +233,6 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         better = better & replacement_allowed(grown)
     accepted = allowed & ((~replacing) | better)
     result = jax.tree.map(lambda g, p: jnp.where(accepted, g, p), grown, previous)
-    info = StepInfo(jnp.where(accepted, grown_loss, previous_loss), full, accepted, conj.score)
+    info = StepInfo(jnp.where(accepted, grown_loss, previous_loss), full, accepted, conj.score,
+                    jnp.where(accepted, grown_outputs, outputs))
     return result, info

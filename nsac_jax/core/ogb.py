@@ -84,10 +84,13 @@ def project_off(basis: jax.Array, v: jax.Array) -> jax.Array:
 class CandidateExtents:
     """Every candidate proposition's extent on a batch, fixed for all the searches of a fit or an
     update (the thresholds do not change while rules are searched; only a conjunction's extent
-    does). matrix [n, d*T*2], 0/1 in x's dtype: column ``(j * T + t) * 2`` is ``x_j <= t_jt``,
-    the next one ``x_j >= t_jt`` (the flat candidate index over [d, T, 2]).
+    does). matrix [d*T*2, n], 0/1 in x's dtype: row ``(j * T + t) * 2`` is ``x_j <= t_jt``,
+    the next one ``x_j >= t_jt`` (the flat candidate index over [d, T, 2]). Candidates are rows
+    and samples the contiguous axis, as for the statistics' rows: the product of two
+    sample-contiguous operands was twice as fast as with samples as rows (32 vmapped fits of
+    n = 2,000 in float64, 3.1 ms against 6.8 ms per product on this machine).
 
-    Scoring every refinement of an extent is then one matrix product, ``matrix^T (extent * stats)``,
+    Scoring every refinement of an extent is then one matrix product, ``matrix (extent * stats)^T``,
     where a search used to sort each feature, gather its statistics into that order and take prefix
     sums (XLA's CPU sort and cumulative sums are its dearest ops: the product is 2.3-5x faster on
     this machine, a search's cost is now that of a dense GEMM)."""
@@ -96,10 +99,10 @@ class CandidateExtents:
 
 
 def candidate_extents(x: jax.Array, props: Propositions) -> CandidateExtents:
-    """x [n, d], props (thresholds [d, T]) -> the [n, d*T*2] extents of ``x_j <= t`` and ``x_j >= t``."""
-    xt, t = x.T[:, :, None], props.thresholds[:, None, :].astype(x.dtype)  # [d, n, 1], [d, 1, T]
-    both = jnp.stack([xt <= t, xt >= t], axis=-1).astype(x.dtype)  # [d, n, T, 2]
-    return CandidateExtents(jnp.moveaxis(both, 1, 0).reshape(x.shape[0], -1))
+    """x [n, d], props (thresholds [d, T]) -> the [d*T*2, n] extents of ``x_j <= t`` and ``x_j >= t``."""
+    xt, t = x.T[:, None, :], props.thresholds[:, :, None].astype(x.dtype)  # [d, 1, n], [d, T, 1]
+    both = jnp.stack([xt <= t, xt >= t], axis=2).astype(x.dtype)  # [d, T, 2, n]
+    return CandidateExtents(both.reshape(-1, x.shape[0]))
 
 
 def gradient_columns(g_perp: jax.Array) -> jax.Array:
@@ -129,19 +132,19 @@ def conjunction_score(extent, g_perp, basis, eps):
 
 @struct.dataclass
 class SearchStatistics:
-    """A search's per-sample statistics, which do not change while a conjunction grows: columns
-    [n, M+1+K] = ``[G_perp columns (M), 1, B (K)]``; num_gradients: M (static; M > 1 is the
-    multi-output objective)."""
+    """A search's per-sample statistics, which do not change while a conjunction grows: rows
+    [M+1+K, n] = ``[G_perp columns (M), 1, B (K)]`` transposed (samples contiguous, as in
+    ``CandidateExtents``); num_gradients: M (static; M > 1 is the multi-output objective)."""
 
-    columns: jax.Array
+    rows: jax.Array
     num_gradients: int = struct.field(pytree_node=False)
 
 
 def search_statistics(g_perp: jax.Array, basis: jax.Array) -> SearchStatistics:
-    """g_perp [n] or [n, A], basis [n, K] -> the statistics [n, M+1+K] every refinement is scored from."""
+    """g_perp [n] or [n, A], basis [n, K] -> the statistics [M+1+K, n] every refinement is scored from."""
     g = gradient_columns(g_perp)
-    return SearchStatistics(jnp.concatenate([g, jnp.ones((g.shape[0], 1), g.dtype), basis.astype(g.dtype)], axis=1),
-                            g.shape[1])
+    columns = jnp.concatenate([g, jnp.ones((g.shape[0], 1), g.dtype), basis.astype(g.dtype)], axis=1)
+    return SearchStatistics(columns.T, g.shape[1])
 
 
 def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: CandidateExtents,
@@ -150,11 +153,11 @@ def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: Ca
 
     extent [n] 0/1, stats the search's ``search_statistics``, candidates the batch's
     ``candidate_extents`` -> scores [d, T, 2] (last axis: <=, >=), from the sums
-    ``candidates^T (extent * stats)`` [d*T*2, M+1+K] (one matrix product).
+    ``candidates (extent * stats)^T`` [d*T*2, M+1+K] (one matrix product).
     """
     m = stats.num_gradients
     # full precision: a GPU's default float32 matmul (TF32) would round the scores far past the tie tolerance
-    sums = jnp.matmul(candidates.matrix.T, extent[:, None] * stats.columns, precision=jax.lax.Precision.HIGHEST)
+    sums = jnp.einsum("mn,cn->mc", candidates.matrix, extent[None, :] * stats.rows, precision=jax.lax.Precision.HIGHEST)
     parent = jnp.sum(extent)
     scores = _objective(sums[:, :m], sums[:, m], sums[:, m + 1:], eps, parent)
     valid = jnp.stack([props.le_valid, props.ge_valid], axis=-1).reshape(-1)
@@ -164,7 +167,7 @@ def refinement_scores(extent: jax.Array, stats: SearchStatistics, candidates: Ca
 def candidate_rank(candidates: CandidateExtents, valid: jax.Array) -> jax.Array:
     """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
     samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
-    support = jnp.matmul(valid.astype(candidates.matrix.dtype), candidates.matrix, precision=jax.lax.Precision.HIGHEST)
+    support = jnp.matmul(candidates.matrix, valid.astype(candidates.matrix.dtype), precision=jax.lax.Precision.HIGHEST)
     order = jnp.argsort(support, stable=True)
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
@@ -259,7 +262,7 @@ def greedy_search(problem: SearchProblem) -> Conjunction:
             cond_mask=conj.cond_mask.at[c].set(improves),
             score=jnp.where(improves, scores[best], conj.score),
         )
-        extent = jnp.where(improves, extent * candidates.matrix[:, best], extent)
+        extent = jnp.where(improves, extent * candidates.matrix[best], extent)
         return c + 1, extent, conj, ~improves
 
     init = Conjunction(
@@ -310,7 +313,7 @@ def beam_search(problem: SearchProblem) -> Conjunction:
             cond_mask=beam.cond_mask[parent].at[:, c].set(True),
             score=top_scores,
         )
-        extents = extents[parent] * candidates.matrix[:, candidate].T
+        extents = extents[parent] * candidates.matrix[candidate]
         leader = jax.tree.map(lambda leaf: leaf[0], beam)
         better = new_alive[0] & (top_scores[0] > best.score)
         best = jax.tree.map(lambda new, old: jnp.where(better, new, old), leader, best)

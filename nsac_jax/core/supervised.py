@@ -18,7 +18,7 @@ import numpy as np
 
 from nsac_jax.core import boosting, ogb, propositions, refit
 from nsac_jax.core.rule_text import ensemble_rules, format_rule
-from nsac_jax.core.rules import RuleEnsemble, empty_ensemble, logits
+from nsac_jax.core.rules import RuleEnsemble, empty_ensemble, logits, outputs_to_logits
 from nsac_jax.util.compat import enable_x64
 from nsac_jax.util.configfields import check_choice, check_float, check_int
 
@@ -56,13 +56,16 @@ def make_fit(
         ensemble = empty_ensemble(1, num_rules, max_conditions)
         ensemble = ensemble.replace(thresholds=ensemble.thresholds.astype(x.dtype), weights=ensemble.weights.astype(x.dtype))
 
-        def add_rule(ens, _):
-            ens, _info = boosting.boost_step(ens, batch, sample_loss, cfg)
-            scores = logits(ens, x)
-            risk = jnp.mean(jax.vmap(sample_loss)(scores, y))
-            return ens, risk
+        def add_rule(carry, _):
+            """One rule more; the rule outputs [n, 1, K] are carried, so only the new column is evaluated."""
+            ens, outputs = carry
+            ens, info = boosting.boost_step(ens, batch, sample_loss, cfg, outputs=outputs)
+            risk = jnp.mean(jax.vmap(sample_loss)(outputs_to_logits(ens, info.outputs), y))
+            return (ens, info.outputs), risk
 
-        return jax.lax.scan(add_rule, ensemble, None, length=num_rules)
+        outputs = boosting.outputs_for(ensemble, x, cfg.shared)
+        (ensemble, _), risk_path = jax.lax.scan(add_rule, (ensemble, outputs), None, length=num_rules)
+        return ensemble, risk_path
 
     return fit
 
