@@ -194,3 +194,24 @@ def test_every_per_env_default_names_a_field_that_takes_it():
         for table in tables:
             for key in table:
                 assert key in defaults and defaults[key] is None, (algo.name, key)
+
+
+def test_greedy_eval_every_records_greedy_returns_and_leaves_training_as_it_was(tiny):
+    """``greedy_eval_every``: the updates that cross a multiple of that many env steps record the
+    mean return of greedy episodes, the others NaN, and the run is the same as without them."""
+    plain = NSACConfig(env="CartPole-v1", **tiny(6, **FAST))
+    evaluated = NSACConfig(env="CartPole-v1", **tiny(6, **FAST), greedy_eval_every=128, greedy_eval_episodes=3)
+    a = jax.jit(make_train(plain))(jax.random.key(5))
+    b = jax.jit(make_train(evaluated))(jax.random.key(5))
+    for x, y in zip(jax.tree.leaves(a.ensemble), jax.tree.leaves(b.ensemble)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(np.asarray(a.metrics["return_mean"]), np.asarray(b.metrics["return_mean"]))
+    assert "greedy_return" not in a.metrics
+    greedy = np.asarray(b.metrics["greedy_return"])
+    due = np.asarray(b.metrics["env_steps"]) % 128 == 0   # 64 env steps per update: every second one
+    assert due.tolist() == [False, True] * 3
+    assert np.all(np.isnan(greedy[~due])) and np.all((greedy[due] >= 8) & (greedy[due] <= 500))
+    with pytest.raises(ValueError, match="greedy_eval_every"):
+        NSACConfig(env="CartPole-v1", greedy_eval_every=-1).validate()
+    with pytest.raises(ValueError, match="greedy_eval_episodes"):
+        NSACConfig(env="CartPole-v1", greedy_eval_every=100, greedy_eval_episodes=0).validate()

@@ -99,6 +99,10 @@ class NSACConfig(ConfigBase):
     put the rollout policy itself further than that from the start, does not grow. Per-step bounds
     (``max_kl``) let many small steps add up to a far move; this one holds however many steps
     are taken, so a fine-tune of a controller cannot leave it behind.
+    ``greedy_eval_every > 0``: after each update that crosses a multiple of that many env steps,
+    ``greedy_eval_episodes`` greedy episodes of the current rules are scored (keys of their own:
+    training is the same with or without them) and their mean is ``curves.csv``'s
+    ``greedy_return`` (empty in the other rows); ``return_mean`` is the sampled training policy's.
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
@@ -154,6 +158,8 @@ class NSACConfig(ConfigBase):
     step_validation_z: float = 0.0
     trust_states: int | None = None
     anchor_kl: float = 0.0
+    greedy_eval_every: int = omit_at_default(0)
+    greedy_eval_episodes: int = omit_at_default(5)
 
     @property
     def warm_start_updates(self) -> int:
@@ -179,6 +185,8 @@ class NSACConfig(ConfigBase):
             check_int(name, getattr(self, name), 1)
         check_int("warm_start_steps", self.warm_start_steps, 0)
         check_int("critic_warmup_steps", self.critic_warmup_steps, 0)
+        check_int("greedy_eval_every", self.greedy_eval_every, 0)
+        check_int("greedy_eval_episodes", self.greedy_eval_episodes, 1, 10_000)
         if self.num_rules > 256:
             raise ValueError(f"num_rules: expected an integer in [1, 256], got {self.num_rules}")
         if obs_dim is not None and self.max_conditions > max(obs_dim, 1) * 2:

@@ -17,6 +17,7 @@ within that KL of the policy the actor started from (:class:`KLBound`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -43,7 +44,7 @@ from nsac_jax.learning import advantages as adv_lib
 from nsac_jax.learning.adaptive import adapt_kl_coef
 from nsac_jax.learning.config import NSACConfig
 from nsac_jax.learning.cyclic import cyclic_encoding
-from nsac_jax.learning.evaluate import episode_limit
+from nsac_jax.learning.evaluate import episode_limit, evaluate
 from nsac_jax.learning.exploration import bonus_scale, count_bonus
 from nsac_jax.learning.networks import MLP, fit_minibatches, normalize_advantages, value_loss
 from nsac_jax.learning.normalize import RunningStats, init_stats, normalize, update_stats
@@ -492,9 +493,24 @@ class Trainer(Learner):
         }
         if c.anchor_kl > 0:   # the largest of the KLs to the start policy that anchor_kl bounds
             metrics["anchor_kl"] = jnp.max(jnp.stack([batch_kl(b, ensemble) for b, _ in self.kl_bounds(state, batch)[1]]))
+        if c.greedy_eval_every > 0:
+            metrics["greedy_return"] = self.periodic_greedy_return(state, metrics["env_steps"] - n)
         kl_coef = adapt_kl_coef(state.kl_coef, kl, c.kl_target) if c.kl_target > 0 else state.kl_coef
         state = state.replace(runner=runner, key=key, update=state.update + 1, kl_coef=kl_coef)
         return state, metrics
+
+    def periodic_greedy_return(self, state: TrainState, steps_before: jax.Array) -> jax.Array:
+        """Mean return [] of ``greedy_eval_episodes`` greedy episodes of ``state``'s rules if this
+        update crossed a multiple of ``greedy_eval_every`` env steps, else NaN (and no env step
+        taken, also under ``vmap``). Their keys are folded from the update's key, which training
+        does not use again, so the run is the same with or without them."""
+        c = self.config
+        steps_after = steps_before + c.steps_per_update
+        due = steps_after // c.greedy_eval_every > steps_before // c.greedy_eval_every
+        returns = evaluate(jax.random.fold_in(state.key, 0x6E5AC), self.env, self.env_params,
+                           functools.partial(self.greedy, state), c.greedy_eval_episodes,
+                           episode_limit(self.env_params), self.masked, enabled=due)
+        return jnp.where(due, jnp.mean(returns), jnp.nan)
 
     def distinct(self, per_slot: jax.Array) -> jax.Array:
         """A per-slot array [A, K] restricted to distinct rules: all of it, or with a shared rule

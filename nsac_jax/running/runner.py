@@ -363,7 +363,7 @@ def exact_policy_return(policy, env_id: str) -> float:
 
 CURVE_COLUMNS = ("entropy", "kl", "kl_coef", "rules", "rules_changed", "replacement_accepted", "value_loss", "reward_max",
                  "step_scale", "validation_gain", "anchor_kl", "lr_scale",
-                 "plateau_return")
+                 "plateau_return", "greedy_return")
 
 
 def _cell(value) -> str:
