@@ -75,10 +75,16 @@ def controllers(path: Path) -> dict:
     return {"rule_based": float(real["rule_based"]), "best_constant": float(max(real["constant"]))}
 
 
+TIE = 0.1
+"""A year within this of the best constant's (stored rounded to 0.1) may be that constant's own year (a policy
+that takes its action everywhere scores it to float rounding): equal, not above."""
+
+
 def learner_rows(store: Store, reference: dict) -> list[dict]:
     """One row per learner and setting (algo, env, twin, budget, workers) in ``store``: its seeds'
-    greedy years (``returns``), mean, std, worst, how many beat ``reference``'s best constant
-    (None without one), simulated years and mean wall minutes per seed."""
+    greedy years (``returns``), mean, std, worst, how many beat ``reference``'s best constant by
+    more than ``TIE`` and how many are within it (None without one), simulated years and mean
+    wall minutes per seed."""
     groups: dict[tuple, list[dict]] = {}
     for cell in store.data["cells"].values():
         config = cell["config"]
@@ -91,8 +97,19 @@ def learner_rows(store: Store, reference: dict) -> list[dict]:
         rows.append({"algo": algo, "env": env_id, "twin": twin, "years": steps / YEAR_STEPS, "workers": workers,
                      "returns": returns, "mean": float(np.mean(returns)), "std": float(np.std(returns)),
                      "worst": min(returns), "wall_minutes": sum(c["wall_seconds"] for c in cells) / len(cells) / 60,
-                     "above_constant": None if best_constant is None else sum(r > best_constant for r in returns)})
+                     "above_constant": None if best_constant is None else sum(r > best_constant + TIE for r in returns),
+                     "equal_constant": None if best_constant is None else sum(abs(r - best_constant) <= TIE
+                                                                              for r in returns)})
     return rows
+
+
+def above_constant_text(row: dict) -> str:
+    """A ``learner_rows`` row's seeds above the best constant as a table cell: ``"2 / 3"``, with
+    ``" (1 equal)"`` for years within ``TIE`` of it; ``"—"`` without a reference."""
+    if row["above_constant"] is None:
+        return "—"
+    equal = f" ({row['equal_constant']} equal)" if row["equal_constant"] else ""
+    return f"{row['above_constant']} / {len(row['returns'])}{equal}"
 
 
 def markdown(store: Store, reference: dict) -> str:
@@ -104,8 +121,7 @@ def markdown(store: Store, reference: dict) -> str:
              "seeds above the best constant | wall time / seed |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for row in learner_rows(store, reference):
-        seeds = len(row["returns"])
-        above = "—" if row["above_constant"] is None else f"{row['above_constant']} / {seeds}"
+        seeds, above = len(row["returns"]), above_constant_text(row)
         lines.append(f"| {row['algo']} | `{row['env']}` | {row['twin']} | {seeds} | {row['years']:.2f} | "
                      f"{row['workers']} | {fmt(row['mean'], row['std'], 1)} | {row['worst']:,.1f} | {above} | "
                      f"{row['wall_minutes']:.1f} min |")

@@ -58,7 +58,7 @@ from benchmarks.bench_common import (
     register_short_hvac,
     run_cell,
 )
-from benchmarks.hvac_real import controllers, learner_rows
+from benchmarks.hvac_real import above_constant_text, controllers, learner_rows
 from envs import blackjack, postman
 from nsac_jax.baselines.dqn import DQNConfig
 from nsac_jax.util.files import write_text_atomic
@@ -190,8 +190,7 @@ def real_energyplus_lines(results: Path) -> list[str]:
              "| learner | starts from | seeds | simulated years / seed | workers | greedy year, mean ± std | worst seed "
              "| seeds above the best constant | wall time / seed |", "|---" * 9 + "|"]
     for row, start in rows:
-        seeds = len(row["returns"])
-        above = "—" if row["above_constant"] is None else f"{row['above_constant']} / {seeds}"
+        seeds, above = len(row["returns"]), above_constant_text(row)
         lines.append(f"| {ALGO_NAMES[row['algo']]} | {start} | {seeds} | {row['years']:.2f} | {row['workers']} | "
                      f"{fmt(row['mean'], row['std'], 1)} | {row['worst']:,.1f} | {above} | {row['wall_minutes']:.1f} min |")
     for name, key in (("rule-based controller (RBC)", "rule_based"), ("best constant action", "best_constant")):

@@ -297,7 +297,8 @@ def test_table1_reports_the_real_energyplus_runs_beside_the_controllers(tmp_path
     from benchmarks import table1
 
     (tmp_path / "hvac.json").write_text(json.dumps({"real": {"rule_based": -5000.0, "constant": [-9000.0, -7000.0]}}))
-    years = {"nsac": [-7500.0, -6500.0, -6000.0], "ppo": [-6900.0, -7100.0, -6800.0]}
+    # PPO's second seed is the best constant's own year, stored rounded to 0.1: equal, not above
+    years = {"nsac": [-7500.0, -6500.0, -6000.0], "ppo": [-6900.0, -6999.96, -6800.0]}
     for name, algos in (("hvac_real.json", ("nsac", "ppo")), ("hvac_real_rbc_anchor.json", ("nsac",))):
         store = Store(tmp_path / name)
         for algo in algos:
@@ -311,7 +312,7 @@ def test_table1_reports_the_real_energyplus_runs_beside_the_controllers(tmp_path
     nsac, ppo, anchored, rbc, constant = rows
     mean, std = np.mean(years["nsac"]), np.std(years["nsac"])
     assert nsac.startswith("| NSAC | no rules") and f"| {mean:,.1f} ± {std:,.1f} | -7,500.0 | 2 / 3 | 10.0 min |" in nsac
-    assert ppo.startswith("| PPO | no rules") and "| 2 / 3 |" in ppo and "| 10.00 | 4 |" in ppo
+    assert ppo.startswith("| PPO | no rules") and "| 2 / 3 (1 equal) |" in ppo and "| 10.00 | 4 |" in ppo
     assert anchored.startswith("| NSAC | the imitated RBC") and "| -5,000.0 ± 0.0 | -5,000.0 | 3 / 3 |" in anchored
     assert "| -5,000.0 |" in rbc and rbc.startswith("| rule-based") and "| -7,000.0 |" in constant
     assert table1.real_energyplus_lines(tmp_path / "nothing") == []
