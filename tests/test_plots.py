@@ -72,3 +72,26 @@ def test_rules_plot_command(tmp_path, capsys):
     assert "no condition changes on 200 states" in captured.out
     for name in ("regions_gamma_alpha.png", "contributions.png"):
         assert png_size(tmp_path / "out" / name)[0] > 0 and name in captured.err
+
+
+def test_hvac_week_plot_marks_where_each_rule_fires(tmp_path):
+    """Figure 3's rows: each canonical rule's firing along a trajectory, against a pure-Python
+    evaluation of its conditions; a week from September into October turns the summer rule off."""
+    from test_imitate import seasonal_policy_file
+
+    policy = RulePolicy.load(seasonal_policy_file(tmp_path / "seasonal.json"))
+    names = policy.feature_names
+    rng = np.random.default_rng(0)
+    week = rng.uniform(0, 30, (7 * 96, len(names))).astype(np.float32)
+    week[:, names.index("month")] = np.where(np.arange(7 * 96) < 3 * 96, 9.0, 10.0)
+    firing = plots.rule_firing(policy, week)
+    assert len(firing) == sum(len(rules) for rules in policy.canonical().actions)
+    for _, rule, fires in firing:
+        reference = [all((s[c.feature] <= c.threshold) if c.op == "<=" else (s[c.feature] >= c.threshold)
+                         for c in rule.conditions) for s in week.tolist()]
+        np.testing.assert_array_equal(fires, reference)
+    summer = [fires for a, rule, fires in firing if rule.conditions]
+    assert len(summer) == 1 and summer[0].tolist() == [True] * (3 * 96) + [False] * (4 * 96)
+    path = plots.hvac_week_plot(policy, week, tmp_path / "week.png", title="a week")
+    width, height = png_size(path)
+    assert width == 1000 and height > 300

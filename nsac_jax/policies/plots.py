@@ -334,6 +334,13 @@ def hvac_plot(policy: RulePolicy, path, *, states: np.ndarray | None = None,
     return _save(fig, path)
 
 
+def rule_firing(policy: RulePolicy, states: np.ndarray) -> list[tuple[int, Rule, np.ndarray]]:
+    """Where each rule of the canonical form (the rules ``nsac rules`` prints) holds along
+    ``states [T, d]``: one ``(action index, rule, fires bool [T])`` per rule, actions in order."""
+    x = np.asarray(states, np.float32)
+    return [(a, r, r.holds(x)) for a, action_rules in enumerate(policy.canonical().actions) for r in action_rules]
+
+
 def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str = "") -> Path:
     """When each rule of an HVAC policy fires along a trajectory (the paper's Figure 3) -> ``path``.
 
@@ -345,8 +352,7 @@ def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str =
 
     states = np.asarray(states, np.float32)
     names = policy.feature_names
-    canonical = policy.canonical()
-    rules = [(a, r) for a, action_rules in enumerate(canonical.actions) for r in action_rules]
+    rules = rule_firing(policy, states)
     fig = Figure(figsize=(10, 3 + 0.22 * max(len(rules), 4)), dpi=DPI)
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, max(1, len(rules) / 6)]})
     colors = _action_colors(len(policy.action_names))
@@ -360,10 +366,9 @@ def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str =
     top.set_ylabel("degrees C")
     top.legend(fontsize=6, ncol=3, loc="upper right")
     top.set_title(title)
-    for row, (a, r) in enumerate(rules):
-        fires = r.holds(states)
+    for row, (a, _, fires) in enumerate(rules):
         bottom.scatter(hours[fires], np.full(fires.sum(), row), s=2, marker="|", color=colors[a])
-    bottom.set_yticks(range(len(rules)), [f"{policy.action_names[a]}: {r.weight:+.2f}" for a, r in rules], fontsize=6)
+    bottom.set_yticks(range(len(rules)), [f"{policy.action_names[a]}: {r.weight:+.2f}" for a, r, _ in rules], fontsize=6)
     bottom.set_ylim(len(rules) - 0.5, -0.5)
     bottom.set_xlabel("hours")
     fig.tight_layout()
