@@ -3,6 +3,7 @@
 greedy evaluation), configs validate eagerly with RL-Zoo defaults per env, the Q-table file
 format round-trips, and the NSAC warm start runs the A2C update of the baseline."""
 
+import csv
 import json
 
 import jax
@@ -51,8 +52,12 @@ def test_baseline_learns_via_cli_and_writes_the_outputs(algo, env_id, steps, tom
     assert len(calls) == 2 and all(callable(greedy) for greedy, _ in calls)
     assert [sample is None for _, sample in calls] == [True, False]
     assert summary["final_return_stochastic_mean"] is not None
-    lines = (out / "curves.csv").read_text().splitlines()
-    assert lines[0].startswith("seed,update,env_steps,return_mean") and len(lines) > 2
+    rows = list(csv.DictReader((out / "curves.csv").read_text().splitlines()))
+    # the per-update diagnostics each learner has (issue 15: "for every learner that has them")
+    diagnostics = {"a2c": ["entropy", "value_loss"], "ppo": ["entropy"], "dqn": [], "qtable": []}[algo]
+    assert list(rows[0]) == ["seed", "update", "env_steps", "return_mean", *diagnostics] and len(rows) > 2
+    for row in rows:
+        assert 0 <= float(row.get("entropy", 0)) <= np.log(2) + 1e-6 and float(row.get("value_loss", 0)) >= 0
     assert (out / "curves.png").exists()
     config = json.loads((out / "config.json").read_text())
     assert config["total_steps"] == steps and all(v is not None for v in config.values())

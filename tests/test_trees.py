@@ -4,6 +4,7 @@ discretised tree against the hard evaluation, node counting on hand-built trees,
 improving on CartPole within a small budget through ``nsac train``, and ``nsac-tree/1`` files
 round-tripping through the CLI and the standard-library export."""
 
+import csv
 import importlib.util
 import json
 
@@ -176,21 +177,24 @@ def hand_tree(feature, threshold, leaf_actions, num_actions=2):
                       np.eye(num_actions)[leaf_actions])
 
 
-@pytest.mark.parametrize("feature,threshold,leaves,nodes", [
+@pytest.mark.parametrize("feature,threshold,leaves,internal,kept_leaves", [
     # every split matters: 3 internal + 4 leaves
-    ([0, 1, 1], [0.0, 0.5, -0.5], [0, 1, 1, 0], 7),
+    ([0, 1, 1], [0.0, 0.5, -0.5], [0, 1, 1, 0], 3, 4),
     # the left subtree's two leaves agree: its split is redundant
-    ([0, 1, 1], [0.0, 0.5, -0.5], [1, 1, 1, 0], 5),
+    ([0, 1, 1], [0.0, 0.5, -0.5], [1, 1, 1, 0], 2, 3),
     # left of x0 <= 0, the test x0 <= 1 always holds: its right leaf is unreachable
-    ([0, 0, 1], [0.0, 1.0, -0.5], [0, 1, 1, 0], 5),
+    ([0, 0, 1], [0.0, 1.0, -0.5], [0, 1, 1, 0], 2, 3),
     # right of x0 <= 0, the test x0 <= -1 never holds: its left leaf is unreachable
-    ([0, 1, 0], [0.0, 0.5, -1.0], [0, 1, 1, 0], 5),
+    ([0, 1, 0], [0.0, 0.5, -1.0], [0, 1, 1, 0], 2, 3),
     # all leaves one action: a single leaf
-    ([0, 1, 1], [0.0, 0.5, -0.5], [1, 1, 1, 1], 1),
+    ([0, 1, 1], [0.0, 0.5, -0.5], [1, 1, 1, 1], 0, 1),
 ])
-def test_node_count_prunes_unreachable_and_redundant_nodes(feature, threshold, leaves, nodes):
+def test_node_count_prunes_unreachable_and_redundant_nodes(feature, threshold, leaves, internal, kept_leaves):
+    """Internal nodes and leaves of the pruned tree, each counted against the hand count; the
+    parameters are one per split threshold plus one per leaf."""
     c = hand_tree(feature, threshold, leaves).complexity()
-    assert c["nodes"] == nodes and c["parameters"] == nodes and c["internal"] + c["leaves"] == nodes
+    assert (c["internal"], c["leaves"]) == (internal, kept_leaves)
+    assert c["nodes"] == c["parameters"] == internal + kept_leaves
 
 
 @pytest.mark.parametrize("threshold,nodes", [
@@ -244,6 +248,10 @@ def test_learner_improves_on_cartpole_and_its_tree_file_works_in_every_command(a
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algo"] == algo and summary["total_env_steps"] <= steps
     assert summary[measure] > threshold, summary  # uniform random: ~22
+    rows = list(csv.DictReader((out / "curves.csv").read_text().splitlines()))
+    assert list(rows[0]) == ["seed", "update", "env_steps", "return_mean", "entropy", "lr_scale"] + (
+        ["plateau_return"] if algo == "sympol" else [])   # D-SDT runs without the plateau schedule
+    assert all(0 <= float(r["entropy"]) <= np.log(2) + 1e-6 for r in rows)
     path = out / "policy_seed0.json"
     doc = json.loads(path.read_text())
     assert doc["format"] == "nsac-tree/1" and doc["depth"] == json.loads((out / "config.json").read_text())["depth"]
