@@ -69,7 +69,7 @@ def main() -> None:
             plots.hvac_week_plot(policy, obs[start:start + WEEK], args.out / f"{path.stem}_{season}.png",
                                  title=f"{path.name}: {season} week in {args.env}")
         record[key] = {"yearly_return": float(rewards.sum()), "complexity": policy.complexity(),
-                       "rules": str(policy.canonical().to_dict()["actions"])}
+                       "rules": policy.rules_text()}
         write_json_atomic(record_path, record)
         print(key, json.dumps(record[key]["complexity"]), f"return {rewards.sum():.1f}", flush=True)
 

@@ -11,6 +11,7 @@ from policy_cases import random_policy, random_states
 from nsac_jax import cli
 from nsac_jax.core.rule_text import Condition, Rule
 from nsac_jax.policies import plots
+from nsac_jax.policies.canonical import SharedRule
 from nsac_jax.policies.policy import RulePolicy
 
 
@@ -85,13 +86,23 @@ def test_hvac_week_plot_marks_where_each_rule_fires(tmp_path):
     week = rng.uniform(0, 30, (7 * 96, len(names))).astype(np.float32)
     week[:, names.index("month")] = np.where(np.arange(7 * 96) < 3 * 96, 9.0, 10.0)
     firing = plots.rule_firing(policy, week)
-    assert len(firing) == sum(len(rules) for rules in policy.canonical().actions)
-    for _, rule, fires in firing:
+    canonical = [(a, r) for a, rules in enumerate(policy.canonical().actions) for r in rules]
+    assert sorted((a, w) for _, weights, _ in firing for a, w in weights) == sorted((a, r.weight) for a, r in canonical)
+    for conditions, _, fires in firing:
         reference = [all((s[c.feature] <= c.threshold) if c.op == "<=" else (s[c.feature] >= c.threshold)
-                         for c in rule.conditions) for s in week.tolist()]
+                         for c in conditions) for s in week.tolist()]
         np.testing.assert_array_equal(fires, reference)
-    summer = [fires for a, rule, fires in firing if rule.conditions]
+    summer = [fires for conditions, _, fires in firing if conditions]
     assert len(summer) == 1 and summer[0].tolist() == [True] * (3 * 96) + [False] * (4 * 96)
     path = plots.hvac_week_plot(policy, week, tmp_path / "week.png", title="a week")
     width, height = png_size(path)
     assert width == 1000 and height > 300
+    # a shared rule basis: one row per rule, whatever the number of actions it weighs
+    num_actions = len(policy.action_names)
+    shared = RulePolicy.from_shared(policy.env, names, policy.action_names, [
+        SharedRule((), tuple(np.linspace(-1.0, 1.0, num_actions))),
+        SharedRule((Condition(names.index("month"), ">=", 10.0),), tuple(0.1 * np.arange(num_actions) ** 2))])
+    rows = plots.rule_firing(shared, week)
+    assert len(rows) == 2 and all(len(weights) >= num_actions - 1 for _, weights, _ in rows)
+    october = [fires for conditions, _, fires in rows if conditions]
+    assert len(october) == 1 and october[0].tolist() == [False] * (3 * 96) + [True] * (4 * 96)

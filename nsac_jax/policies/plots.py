@@ -334,11 +334,17 @@ def hvac_plot(policy: RulePolicy, path, *, states: np.ndarray | None = None,
     return _save(fig, path)
 
 
-def rule_firing(policy: RulePolicy, states: np.ndarray) -> list[tuple[int, Rule, np.ndarray]]:
+def rule_firing(policy: RulePolicy, states: np.ndarray) -> list[tuple[tuple[Condition, ...], list[tuple[int, float]], np.ndarray]]:
     """Where each rule of the canonical form (the rules ``nsac rules`` prints) holds along
-    ``states [T, d]``: one ``(action index, rule, fires bool [T])`` per rule, actions in order."""
+    ``states [T, d]``: one ``(conditions, [(action index, weight), ...], fires bool [T])`` per
+    distinct conjunction, in the order they first appear over the actions (a shared rule basis's
+    rule is one row with a weight per action, not one row per action)."""
     x = np.asarray(states, np.float32)
-    return [(a, r, r.holds(x)) for a, action_rules in enumerate(policy.canonical().actions) for r in action_rules]
+    rows: dict[tuple[Condition, ...], list[tuple[int, float]]] = {}
+    for a, action_rules in enumerate(policy.canonical().actions):
+        for r in action_rules:
+            rows.setdefault(tuple(r.conditions), []).append((a, r.weight))
+    return [(conditions, weights, Rule(0.0, conditions).holds(x)) for conditions, weights in rows.items()]
 
 
 def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str = "") -> Path:
@@ -346,8 +352,9 @@ def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str =
 
     ``states [T, d]``: consecutive observations (e.g. a simulated week, 672 steps). Top panel:
     outdoor and zone air temperatures with the heating and cooling setpoints of the greedy action
-    in each state; bottom panel: one row per rule of the canonical form (the rules ``nsac rules``
-    prints, labelled ``action: weight``), marked where the rule holds."""
+    in each state; bottom panel: one row per distinct rule of the canonical form (the rules ``nsac
+    rules`` prints; ``rule_firing``), labelled with its conditions and its action's weight (or,
+    shared by several actions, their number and largest |weight|), marked where it holds."""
     from matplotlib.figure import Figure
 
     states = np.asarray(states, np.float32)
@@ -366,9 +373,14 @@ def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str =
     top.set_ylabel("degrees C")
     top.legend(fontsize=6, ncol=3, loc="upper right")
     top.set_title(title)
-    for row, (a, _, fires) in enumerate(rules):
-        bottom.scatter(hours[fires], np.full(fires.sum(), row), s=2, marker="|", color=colors[a])
-    bottom.set_yticks(range(len(rules)), [f"{policy.action_names[a]}: {r.weight:+.2f}" for a, r, _ in rules], fontsize=6)
+    labels = []
+    for row, (conditions, weights, fires) in enumerate(rules):
+        color = colors[weights[0][0]] if len(weights) == 1 else "black"
+        bottom.scatter(hours[fires], np.full(fires.sum(), row), s=2, marker="|", color=color)
+        acting = (f"{policy.action_names[weights[0][0]]} {weights[0][1]:+.2f}" if len(weights) == 1
+                  else f"{len(weights)} actions, max |w| {max(abs(w) for _, w in weights):.2f}")
+        labels.append(textwrap.shorten(f"{format_conditions(conditions, names, 2)}: {acting}", 90))
+    bottom.set_yticks(range(len(rules)), labels, fontsize=6)
     bottom.set_ylim(len(rules) - 0.5, -0.5)
     bottom.set_xlabel("hours")
     fig.tight_layout()
