@@ -90,6 +90,10 @@ VARIANTS: dict[str, dict] = {
     "rbc_start_k4": {**RBC_START, "num_rules": 4},
     # growth into the free slots only: no RBC rule can be swapped out
     "rbc_start_k4_grow": {**RBC_START, "num_rules": 4, "replacement": False},
+    # the HVAC ablation's third start (issue 15), beside rbc_start and max_kl_refit (from no
+    # rules) at the same budget and bound: the neural warm start (the paper's Appendix E), 8,192
+    # env steps of A2C training the critic (8 of a year's 34 updates), then the rules from empty
+    "warm_start_kl": {"warm_start_steps": 8192, **BOUNDED},
     # small learned HVAC policies (compact-policy issue), from no rules, each step within a KL of
     # 0.01: unbounded, shared K = 4 collapsed on both surrogates (rule_count.json, 10 seeds:
     # 1-zone -6,756, 5-zone -30,690), since with few slots nearly every change is a replacement
