@@ -90,3 +90,23 @@ def test_real_worker_killed_once_is_restarted_and_the_run_finishes(real_env):
     # slot 0 starts again on 1 Jan 00:00 with a zero-reward truncated step; slot 1 goes on
     np.testing.assert_array_equal(obs[0, :, :3], [[1, 1, 0], [1, 1, steps // 4]])
     assert float(r[0, 0]) == 0.0
+
+
+def test_nsac_train_runs_in_real_energyplus(real_env, tmp_path):
+    """``nsac train`` in real EnergyPlus end to end: two workers, four updates, the contract's files."""
+    import csv
+    import json
+
+    from nsac_jax import cli
+    from nsac_jax.policies.policy import RulePolicy
+
+    out = tmp_path / "run"
+    assert cli.main(["train", "--env", f"sinergym:{ENV_ID}", "--seeds", "1", "--num-envs", "2", "--rollout-steps", "64",
+                     "--total-steps", "512", "--rules", "2", "--eval-episodes", "0", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env"] == f"sinergym:{ENV_ID}" and summary["total_env_steps"] == 512
+    rows = list(csv.DictReader((out / "curves.csv").read_text().splitlines()))
+    assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
+    assert all(0 <= float(r["entropy"]) <= np.log(10) + 1e-5 for r in rows) and int(rows[-1]["rules"]) >= 1
+    policy = RulePolicy.load(out / "policy_seed0.json")
+    assert policy.env == f"sinergym:{ENV_ID}" and policy.feature_names == hvac.feature_names(1)
