@@ -94,8 +94,6 @@ VARIANTS: dict[str, dict] = {
     # rules) at the same budget and bound: the neural warm start (the paper's Appendix E), 8,192
     # env steps of A2C training the critic (8 of a year's 34 updates), then the rules from empty
     "warm_start_kl": {"warm_start_steps": 8192, **BOUNDED},
-    # the same at Table 1's 20 years beside "baseline" (the presets, no KL bound): one year of A2C first
-    "warm_start": {"warm_start_steps": 35040},
     # small learned HVAC policies (compact-policy issue), from no rules, each step within a KL of
     # 0.01: unbounded, shared K = 4 collapsed on both surrogates (rule_count.json, 10 seeds:
     # 1-zone -6,756, 5-zone -30,690), since with few slots nearly every change is a replacement
