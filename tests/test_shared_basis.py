@@ -262,6 +262,45 @@ def test_shared_step_keeps_one_rule_per_slot_and_never_raises_the_loss(num_a):
     assert np.isclose(np.linalg.norm(g.T @ conj_q) / (np.sqrt(conj_q.sum()) + cfg.eps), best, rtol=1e-9)
 
 
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize("fixed_slots", [0, 1])
+def test_carried_rule_outputs_are_those_of_the_returned_ensemble(shared, fixed_slots):
+    """``StepInfo.outputs`` (only the changed slots re-evaluated) equals ``outputs_for`` of the
+    ensemble the step returns, through accepted and refused replacements (slot 0 fixed or not),
+    when carried from step to step; and the step is the same whether they are carried or not."""
+    num_a = 3
+    batch = boost_batch(2, num_a, n=150)
+    cfg = boosting.SearchConfig(shared=shared, fixed_slots=fixed_slots, reg=0.1)
+    step = jax.jit(lambda e, o, refuse: boosting.boost_step(e, batch, squared, cfg, lambda _: ~refuse, o))
+    fresh = jax.jit(lambda e, refuse: boosting.boost_step(e, batch, squared, cfg, lambda _: ~refuse))
+    # a full ensemble of random rules, which replacements improve on (one of them has no condition)
+    rng = np.random.default_rng(0)
+    f, t = rng.integers(0, 3, (num_a, 3, 2)), rng.standard_normal((num_a, 3, 2)) * 2 + 2
+    sign, cm = rng.choice([-1.0, 1.0], (num_a, 3, 2)), rng.random((num_a, 3, 2)) < 0.7
+    cm[:, 0] = False
+    if shared:
+        f, t, sign, cm = (np.broadcast_to(v[:1], v.shape) for v in (f, t, sign, cm))
+    ens = float64_ensemble(num_a, 3, 2)
+    ens = ens.replace(features=jnp.asarray(f, ens.features.dtype), thresholds=jnp.asarray(t),
+                      signs=jnp.asarray(sign, ens.signs.dtype), cond_mask=jnp.asarray(cm),
+                      rule_mask=jnp.ones((num_a, 3), bool))
+    outputs = boosting.outputs_for(ens, batch.x, shared)
+    accepted = []
+    for i in range(8):
+        refuse = jnp.asarray(i == 5)   # a replacement the caller's condition turns down
+        carried, info = step(ens, outputs, refuse)
+        again, _ = fresh(ens, refuse)
+        for x, y in zip(jax.tree.leaves(carried), jax.tree.leaves(again)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        expected = boosting.outputs_for(carried, batch.x, shared)
+        assert info.outputs.dtype == expected.dtype and info.outputs.shape == expected.shape
+        np.testing.assert_array_equal(np.asarray(info.outputs), np.asarray(expected))
+        accepted.append(bool(info.accepted))
+        ens, outputs = carried, info.outputs
+    assert not accepted[5] and any(accepted[:5]), accepted  # replacements kept and refused
+
+
 # ---------------------------------------------------------------------------------------------
 # NSAC with a shared basis: jitted, vmapped; the policy file is nsac-policy/2 and exact.
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import nsac_jax
 from benchmarks.fastogb_cases import (
+    TIE_GAP,
     ensemble_conditions,
     ensemble_extents,
     fastogb_extents,
@@ -119,7 +120,7 @@ def test_search_order_recovers_the_greedy_order_from_sorted_conditions(parity_mo
         for shuffled in (sorted(conditions, key=str), conditions[::-1]):
             replayed = search_order(x, shuffled, objective)
             assert sorted(replayed) == sorted(conditions)
-            np.testing.assert_allclose(path(replayed), path(conditions), rtol=1e-12)
+            np.testing.assert_allclose(path(replayed), path(conditions), rtol=TIE_GAP)  # a tie may swap two steps
         checked += 1
     assert checked >= 2, "the fixture's fit should have rules of several conditions"
 

@@ -177,8 +177,9 @@ def search_rules(ensemble: RuleEnsemble, batch: Batch, grad: jax.Array, cfg: Sea
 
 @struct.dataclass
 class StepInfo:
-    """What a boosting step did: loss [], full [A], accepted [], rule scores [A], and the
-    returned ensemble's rule outputs on the batch (``outputs_for``: [n, A, K] or [n, 1, K])."""
+    """What a boosting step did: loss [], full [A], accepted [], rule scores [A], and the rule
+    outputs on the batch (``outputs_for``: [n, A, K] or [n, 1, K]) of the ensemble ``boost_step``
+    returned (a caller that changes only weights after it, as the KL backtracking, keeps them valid)."""
 
     loss: jax.Array
     full: jax.Array

@@ -103,6 +103,8 @@ class NSACConfig(ConfigBase):
     ``greedy_eval_episodes`` greedy episodes of the current rules are scored (keys of their own:
     training is the same with or without them) and their mean is ``curves.csv``'s
     ``greedy_return`` (empty in the other rows); ``return_mean`` is the sampled training policy's.
+    Not on host-callback envs (``sinergym:``), whose evaluation episodes would run in (and reset)
+    the training workers.
     """
 
     DEFAULTS: ClassVar[dict[str, Any]] = {"total_steps": 500_000, "gamma": 0.99, "normalize_critic_obs": False,
@@ -231,6 +233,9 @@ class NSACConfig(ConfigBase):
                              "or count_actions = false")
         check_env(self.env)
         check_action_mask(self.action_mask, spec)
+        if self.greedy_eval_every and spec is not None and spec.host_bound:
+            raise ValueError(f"greedy_eval_every: expected 0 for {spec.id}, whose envs step through a host callback: "
+                             "its evaluation episodes would reset the training workers")
         self._check_feature_names("actor_exclude", spec)
         self._check_feature_names("count_features", spec)
         if self.critic_cyclic_time and spec is not None and not cyclic_features(spec.feature_names):

@@ -463,7 +463,8 @@ class Trainer(Learner):
         return state.replace(ensemble=ensemble), info, batch, {"step_scale": scale, "validation_gain": gain}
 
     def update(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One update: rollout, advantages and critic epochs, one boosting step of the actor."""
+        """One update: rollout, advantages and critic epochs, one boosting step of the actor (and,
+        with ``greedy_eval_every``, the greedy evaluation when it is due)."""
         c = self.config
         key, rollout_key, critic_key = jax.random.split(state.key, 3)
         runner, traj, env_reward, state = self.rollout(rollout_key, state)
