@@ -217,6 +217,8 @@ def test_greedy_eval_every_records_greedy_returns_and_leaves_training_as_it_was(
         NSACConfig(env="CartPole-v1", greedy_eval_every=-1).validate()
     with pytest.raises(ValueError, match="greedy_eval_episodes"):
         NSACConfig(env="CartPole-v1", greedy_eval_every=100, greedy_eval_episodes=0).validate()
+    with pytest.raises(ValueError, match="greedy_eval_episodes: the episodes of greedy_eval_every"):
+        NSACConfig(env="CartPole-v1", greedy_eval_episodes=10).validate()
     host = dataclasses.replace(envs.spec("HVAC-1Zone-v0"), id="sinergym:stand-in", host_bound=True)
     with pytest.raises(ValueError, match="greedy_eval_every: expected 0 for sinergym:stand-in"):
         NSACConfig(env="HVAC-1Zone-v0", greedy_eval_every=35040).validate(host)

@@ -233,6 +233,9 @@ class NSACConfig(ConfigBase):
                              "or count_actions = false")
         check_env(self.env)
         check_action_mask(self.action_mask, spec)
+        if self.greedy_eval_episodes != 5 and not self.greedy_eval_every:
+            raise ValueError("greedy_eval_episodes: the episodes of greedy_eval_every's evaluations; set "
+                             "greedy_eval_every > 0 with it, or leave greedy_eval_episodes at 5")
         if self.greedy_eval_every and spec is not None and spec.host_bound:
             raise ValueError(f"greedy_eval_every: expected 0 for {spec.id}, whose envs step through a host callback: "
                              "its evaluation episodes would reset the training workers")

@@ -429,7 +429,7 @@ class Trainer(Learner):
             backtracked = backtrack_into_kl(backtracked_into, state.ensemble, ensemble)
             ensemble = ensemble.replace(weights=jnp.where(replaced, ensemble.weights, backtracked))
             info = info.replace(loss=boosting.ensemble_loss(ensemble, batch, self.actor_loss(state), self.search.reg,
-                                                            self.search.shared))
+                                                            self.search.shared, info.outputs))   # the same rules
         return ensemble, info
 
     def actor_update(self, state: TrainState, traj, adv: jax.Array):

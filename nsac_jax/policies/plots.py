@@ -354,7 +354,8 @@ def hvac_week_plot(policy: RulePolicy, states: np.ndarray, path, *, title: str =
     outdoor and zone air temperatures with the heating and cooling setpoints of the greedy action
     in each state; bottom panel: one row per distinct rule of the canonical form (the rules ``nsac
     rules`` prints; ``rule_firing``), labelled with its conditions and its action's weight (or,
-    shared by several actions, their number and largest |weight|), marked where it holds."""
+    for a conjunction several actions weigh, a shared basis's rule or the same conditions in two
+    actions' lists, their number and largest |weight|), marked where it holds."""
     from matplotlib.figure import Figure
 
     states = np.asarray(states, np.float32)
