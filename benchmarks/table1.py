@@ -242,7 +242,7 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict, real_en
               "[nodes]: SYMPOL's and D-SDT's trees, internal + leaf nodes after removing unreachable and redundant "
               "nodes (parameters: one per threshold plus one per leaf, the same number); [params]: NSAC's parameters.",
               "NSAC rank: its place among the learners of the row (1 = best).",
-              "— in the SYMPOL and D-SDT columns: not run. A 10-seed tree cell took 937-1,342 s at CartPole's 500k "
+              "— in the SYMPOL and D-SDT columns: not run. A 10-seed tree cell took 752-1,062 s at CartPole's 500k "
               "and 1,693-3,088 s at Acrobot's 1M (each rollout-buffer stage compiles a program of its own); "
               "MountainCar, which the authors tuned, would take about as long as Acrobot, and their settings "
               "leave Blackjack, the 2M Postman rows and the 20-year HVAC rows untuned, hours per cell each."]
