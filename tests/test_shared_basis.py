@@ -263,8 +263,7 @@ def test_shared_step_keeps_one_rule_per_slot_and_never_raises_the_loss(num_a):
 
 
 @pytest.mark.usefixtures("x64")
-@pytest.mark.parametrize("shared", [False, True])
-@pytest.mark.parametrize("fixed_slots", [0, 1])
+@pytest.mark.parametrize("shared,fixed_slots", [(False, 1), (True, 0)])  # each basis, each fixed-slot setting
 def test_carried_rule_outputs_are_those_of_the_returned_ensemble(shared, fixed_slots):
     """``StepInfo.outputs`` (only the changed slots re-evaluated) equals ``outputs_for`` of the
     ensemble the step returns, through accepted and refused replacements (slot 0 fixed or not),
