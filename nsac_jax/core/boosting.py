@@ -32,7 +32,7 @@ from flax import struct
 
 from nsac_jax.core import ogb, refit
 from nsac_jax.core.propositions import Propositions
-from nsac_jax.core.rules import RuleEnsemble, conjunction_holds, rule_outputs
+from nsac_jax.core.rules import RuleEnsemble, rule_outputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,9 +115,8 @@ def slot_outputs(outputs: jax.Array, ensemble: RuleEnsemble, x: jax.Array, actio
     """``outputs_for(ensemble, x, shared)`` from the outputs of an ensemble that differs from
     ``ensemble`` only in the rules in ``slots`` [A] (one per action in ``actions`` [A]; ``shared``:
     the same slot everywhere): only those columns are evaluated, the same way."""
-    rows = jax.tree.map(lambda leaf: leaf[actions, slots], ensemble)  # fields [A, C], rule_mask [A]
-    column = (conjunction_holds(x, rows.features, rows.thresholds, rows.signs, rows.cond_mask)
-              & rows.rule_mask).astype(outputs.dtype)  # [n, A]
+    rows = jax.tree.map(lambda leaf: leaf[actions, slots][:, None], ensemble)  # one rule per action: [A, 1, C]
+    column = rule_outputs(rows, x)[:, :, 0].astype(outputs.dtype)  # [n, A]
     if shared:
         return outputs.at[:, 0, slots[0]].set(column[:, 0])
     return outputs.at[:, actions, slots].set(column)
@@ -237,3 +236,20 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     info = StepInfo(jnp.where(accepted, grown_loss, previous_loss), full, accepted, conj.score,
                     jnp.where(accepted, grown_outputs, outputs))
     return result, info
+
+
+def boost_steps(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig, num_steps: int,
+                measure=None) -> tuple[RuleEnsemble, Any]:
+    """``num_steps`` boosting steps on one batch in one ``lax.scan`` (a supervised or imitation
+    fit: ``cfg.grow_only``), the rule outputs carried from step to step (``StepInfo.outputs``),
+    so each step evaluates only the columns it changes. ``measure(ensemble, outputs) -> pytree``,
+    if given, is taken after every step. -> (ensemble, the measures stacked [num_steps, ...])."""
+
+    def step(carry, _):
+        ens, outputs = carry
+        ens, info = boost_step(ens, batch, sample_loss, cfg, outputs=outputs)
+        return (ens, info.outputs), None if measure is None else measure(ens, info.outputs)
+
+    carry = (ensemble, outputs_for(ensemble, batch.x, cfg.shared))
+    (ensemble, _), measured = jax.lax.scan(step, carry, None, length=num_steps)
+    return ensemble, measured

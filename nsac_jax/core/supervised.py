@@ -56,16 +56,10 @@ def make_fit(
         ensemble = empty_ensemble(1, num_rules, max_conditions)
         ensemble = ensemble.replace(thresholds=ensemble.thresholds.astype(x.dtype), weights=ensemble.weights.astype(x.dtype))
 
-        def add_rule(carry, _):
-            """One rule more; the rule outputs [n, 1, K] are carried, so only the new column is evaluated."""
-            ens, outputs = carry
-            ens, info = boosting.boost_step(ens, batch, sample_loss, cfg, outputs=outputs)
-            risk = jnp.mean(jax.vmap(sample_loss)(outputs_to_logits(ens, info.outputs), y))
-            return (ens, info.outputs), risk
+        def risk(ens, outputs):
+            return jnp.mean(jax.vmap(sample_loss)(outputs_to_logits(ens, outputs), y))
 
-        outputs = boosting.outputs_for(ensemble, x, cfg.shared)
-        (ensemble, _), risk_path = jax.lax.scan(add_rule, (ensemble, outputs), None, length=num_rules)
-        return ensemble, risk_path
+        return boosting.boost_steps(ensemble, batch, sample_loss, cfg, num_rules, risk)
 
     return fit
 

@@ -115,15 +115,7 @@ def fit_imitation(x, actions, num_actions: int, num_rules: int = 12, max_conditi
         props = propositions.restrict(propositions.quantile_thresholds(x, num_thresholds), allowed)
         batch = boosting.Batch(x, actions, weight, props, ogb.candidate_extents(x, props))  # once for every search
         ensemble = empty_ensemble(num_actions, num_rules, max_conditions)
-
-        def add_rule(carry, _):
-            """One rule more per action; the rule outputs [n, A, K] are carried (only new columns evaluated)."""
-            ensemble, outputs = carry
-            ensemble, info = boosting.boost_step(ensemble, batch, cross_entropy, cfg, outputs=outputs)
-            return (ensemble, info.outputs), None
-
-        carry = (ensemble, boosting.outputs_for(ensemble, x, cfg.shared))
-        return jax.lax.scan(add_rule, carry, None, length=num_rules)[0][0]
+        return boosting.boost_steps(ensemble, batch, cross_entropy, cfg, num_rules)[0]
 
     return fit(jnp.asarray(x, jnp.float32), jnp.asarray(actions, jnp.int32))
 
