@@ -300,3 +300,55 @@ def optimal_return(params: EnvParams, key: jax.Array, num_layouts: int = 1000) -
     keys = jax.random.split(key, num_layouts)
     _, states = jax.vmap(Postman().reset_env, in_axes=(0, None))(keys, params)
     return float(jnp.mean(optimal_values(params, states)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Reference controllers: hand-written policies on the observation, for imitation and as baselines.
+
+
+def _letter_targets(obs: jax.Array, num_letters: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per letter of observations ``obs [..., 2 + 5L]``: its next cell's offset ``[..., L, 2]``
+    (the pickup cell while waiting, the destination while carried), whether it is unfinished
+    ``[..., L]`` and whether the postman can hand it now ``[..., L]`` (pickup or dropoff here)."""
+    letters = obs[..., 2:].reshape(obs.shape[:-1] + (num_letters, 5))
+    status = letters[..., 0]
+    offset = jnp.where((status == WAITING)[..., None], letters[..., 1:3], letters[..., 3:5])
+    unfinished = status != DELIVERED
+    here = unfinished & jnp.all(offset == 0, axis=-1)
+    return offset, unfinished, here
+
+
+def _controller(obs: jax.Array, num_letters: int, choose) -> jax.Array:
+    """Dropoff where a carried letter's destination is here, else pickup where a waiting letter's
+    pickup cell is, else one move toward the letter ``choose(offset [..., L, 2], unfinished
+    [..., L]) -> [...]`` picks (rows first, then columns). -> int32 actions ``[...]``."""
+    offset, unfinished, here = _letter_targets(obs, num_letters)
+    status = obs[..., 2::5][..., :num_letters]
+    letter = choose(offset, unfinished & ~here)
+    step = jnp.take_along_axis(offset, letter[..., None, None], axis=-2)[..., 0, :]
+    move = jnp.where(step[..., 0] > 0, 0, jnp.where(step[..., 0] < 0, 1, jnp.where(step[..., 1] > 0, 2, 3)))
+    return jnp.where(jnp.any(here & (status == CARRIED), axis=-1), DROPOFF,
+                     jnp.where(jnp.any(here, axis=-1), PICKUP, move)).astype(jnp.int32)
+
+
+def letter_order_controller(obs: jax.Array, num_letters: int) -> jax.Array:
+    """Letters in index order: hand (pickup or dropoff) where possible, else move toward the
+    lowest-index unfinished letter's next cell, rows first. It never tries an illegal pickup or
+    dropoff nor leaves the grid, and never cycles (each move shortens the chosen letter's route).
+    ``obs [..., 2 + 5L]`` -> int32 actions ``[...]``. An additive rule ensemble can say it: per
+    move and letter, one rule "status_i tests and offset_i's sign", weights falling by letter."""
+    return _controller(obs, num_letters, lambda offset, open_: jnp.argmax(open_, axis=-1))
+
+
+def nearest_letter_controller(obs: jax.Array, num_letters: int) -> jax.Array:
+    """As :func:`letter_order_controller`, but toward the unfinished letter whose next cell is
+    nearest (Manhattan distance; ties to the lower index). It compares sums of offsets across
+    letters, which no single threshold test does. ``obs [..., 2 + 5L]`` -> int32 ``[...]``."""
+    def nearest(offset, open_):
+        distance = jnp.sum(jnp.abs(offset), axis=-1)
+        return jnp.argmin(jnp.where(open_, distance, jnp.inf), axis=-1)
+
+    return _controller(obs, num_letters, nearest)
+
+
+CONTROLLERS = {"letter-order": letter_order_controller, "nearest-letter": nearest_letter_controller}

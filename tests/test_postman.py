@@ -336,3 +336,65 @@ def test_fixed_layout_optimum_matches_an_independent_search():
             for r in range(5) for c in range(5)
         ])
         assert abs(postman.optimal_return(params, jax.random.key(0)) - expected) < 1e-4
+
+
+def _reference_controller(obs, num_letters, nearest):
+    """Pure-Python reading of ``envs.postman``'s controllers on one observation (a list)."""
+    letters = [obs[2 + 5 * i: 7 + 5 * i] for i in range(num_letters)]
+    targets = [(status, (pr, pc) if status == 0 else (dr, dc)) for status, pr, pc, dr, dc in letters]
+    if any(s == 1 and t == (0, 0) for s, t in targets):
+        return DROPOFF
+    if any(s == 0 and t == (0, 0) for s, t in targets):
+        return PICKUP
+    open_ = [i for i, (s, t) in enumerate(targets) if s != 2 and t != (0, 0)]
+    if nearest:
+        chosen = min(open_, key=lambda i: (abs(targets[i][1][0]) + abs(targets[i][1][1]), i))
+    else:
+        chosen = open_[0]
+    dr, dc = targets[chosen][1]
+    return SOUTH if dr > 0 else NORTH if dr < 0 else EAST if dc > 0 else WEST
+
+
+def test_controllers_match_a_pure_python_reference_on_random_states():
+    params = postman.EnvParams()
+    states = _random_states(jax.random.key(5), 256, params)
+    unfinished = ~np.all(np.asarray(states.status) == postman.DELIVERED, axis=1)
+    obs = np.asarray(jax.vmap(ENV.get_obs)(states))[unfinished]
+    for name, nearest in (("letter-order", False), ("nearest-letter", True)):
+        actions = np.asarray(postman.CONTROLLERS[name](jnp.asarray(obs), params.num_letters))
+        expected = [_reference_controller(o.tolist(), params.num_letters, nearest) for o in obs]
+        assert actions.tolist() == expected, name
+        assert set(expected) == set(range(6))   # the states exercise every branch
+
+
+def test_controllers_deliver_every_letter_with_legal_actions_only_and_letter_order_never_cycles():
+    """On 200 random layouts and on every start cell of the fixed one, each controller's episode
+    delivers every letter, takes no illegal action, and letter-order never revisits a (cell,
+    statuses) state; each return is at most the exact optimum."""
+    fixed = postman.EnvParams(layout=postman.FIXED_LAYOUT)
+    cases = ((postman.EnvParams(), _reset_batch(jax.random.key(8), 200, postman.EnvParams())[1]),
+             (fixed, postman.fixed_start_states(fixed)))
+    for params, states in cases:
+        optimal = np.asarray(postman.optimal_values(params, states))
+        for name, controller in postman.CONTROLLERS.items():
+            @jax.jit
+            def episode(state):
+                def body(carry, _):
+                    state, done, ret = carry
+                    action = controller(ENV.get_obs(state), params.num_letters)
+                    legal = ENV.action_mask(state, params)[action]
+                    code = (state.pos[0] * params.grid_size + state.pos[1]) * 3**params.num_letters + jnp.sum(
+                        state.status * 3 ** jnp.arange(params.num_letters))
+                    _, state, reward, end, _ = ENV.step_env(jax.random.key(0), state, action, params)
+                    return (state, done | end, ret + jnp.where(done, 0.0, reward)), (done, legal, code)
+                (_, done, ret), trace = jax.lax.scan(body, (state, False, 0.0), None, params.max_steps)
+                return done, ret, trace
+            done, returns, (was_done, legal, code) = jax.vmap(episode)(states)
+            was_done, legal, code = np.asarray(was_done), np.asarray(legal), np.asarray(code)
+            assert np.all(done), name
+            assert np.all(legal | was_done), name
+            assert np.all(np.asarray(returns) <= optimal + 1e-4), name
+            if name == "letter-order":
+                for i in range(len(code)):
+                    visited = code[i][~was_done[i]]
+                    assert len(set(visited.tolist())) == len(visited)
