@@ -151,3 +151,38 @@ def test_init_policy_from_another_env_is_refused_unless_names_match(tmp_path, ca
     assert NSACConfig(env=other, init_policy=path).validate(envs.spec(other)).init_policy == path
     with pytest.raises(ValueError, match="init_policy: .* num_rules = 1"):
         NSACConfig(env=HVAC, init_policy=path, num_rules=1, max_conditions=1)
+
+
+def test_masked_cross_entropy_is_the_cross_entropy_over_legal_actions():
+    from nsac_jax.learning.imitate import masked_cross_entropy
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        score = jnp.asarray(rng.normal(size=6) * 3, jnp.float32)
+        mask = jnp.asarray(rng.random(6) < 0.5).at[int(rng.integers(6))].set(True)
+        action = int(rng.choice(np.flatnonzero(np.asarray(mask))))
+        p = np.exp(np.asarray(score, np.float64)) * np.asarray(mask)
+        expected = -np.log(p[action] / p.sum())
+        np.testing.assert_allclose(float(masked_cross_entropy(score, (action, mask))), expected, rtol=1e-5, atol=1e-6)
+        grad = np.asarray(jax.grad(masked_cross_entropy)(score, (action, mask)))
+        assert np.all(np.isfinite(grad)) and np.all(grad[~np.asarray(mask)] == 0)
+    one = jnp.zeros(6, bool).at[2].set(True)   # a single legal action: loss 0, finite gradient and Hessian
+    assert float(masked_cross_entropy(jnp.ones(6), (2, one))) == 0.0
+    assert np.all(np.isfinite(np.asarray(jax.hessian(masked_cross_entropy)(jnp.ones(6), (2, one)))))
+
+
+def test_masked_imitation_of_letter_order_on_postman_records_the_mask(tmp_path, capsys):
+    """Fitted on its own states over the legal actions only, the rule policy's masked greedy action
+    is the letter-order controller's on every visited state; the file says it is masked, and
+    the mask is refused on an env without one."""
+    result = imitate("Postman-Fixed-v0", "letter-order", num_rules=6, max_conditions=3, num_envs=8, max_states=1600,
+                     action_mask=True)
+    assert result.policy.action_mask and result.agreement == 1.0   # unmasked, the same fit agrees on 98.8%
+    with pytest.raises(ValueError, match="action_mask"):
+        imitate("CartPole-v1", "constant:0", num_rules=1, steps=10, action_mask=True)
+    assert main(["imitate", "--env", "CartPole-v1", "--controller", "constant:0", "--action-mask",
+                 "--out", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "action_mask" in err
+    assert main(["imitate", "--env", "CartPole-v1", "--controller", "letter-order", "--out", str(tmp_path / "p.json")]) == 2
+    assert "not a Postman env" in capsys.readouterr().err

@@ -12,7 +12,8 @@ def add_parser(sub, int_at_least, seed, formatter) -> None:
                        formatter_class=formatter)
     m.add_argument("--env", required=True, help="environment id the controller runs in")
     m.add_argument("--controller", required=True, help="rbc (the HVAC seasonal-setpoint controller, "
-                   "envs.hvac.rule_based_controller), constant:K (action index or name K) or a policy file")
+                   "envs.hvac.rule_based_controller), letter-order or nearest-letter (Postman: letters in index "
+                   "order or nearest first, envs.postman.CONTROLLERS), constant:K (action index or name K) or a policy file")
     m.add_argument("--out", required=True, help="output policy file")
     m.add_argument("--rules", type=int_at_least(1), default=12, help="rules per action")
     m.add_argument("--max-conditions", type=int_at_least(1), default=3, help="conditions per rule")
@@ -24,6 +25,8 @@ def add_parser(sub, int_at_least, seed, formatter) -> None:
     m.add_argument("--steps", type=int_at_least(1), default=None, help="steps per env (default: the env's episode length)")
     m.add_argument("--max-states", type=int_at_least(1), default=8192, help="visited states (evenly spaced) the rules are fitted on")
     m.add_argument("--seed", type=seed, default=0, help="seed of the controller's episodes")
+    m.add_argument("--action-mask", action="store_true", help="the policy runs with the env's action masks (as "
+                   "nsac train --action-mask): fitted over legal actions only, and its file says so")
 
 
 def cmd_imitate(args) -> None:
@@ -44,7 +47,7 @@ def cmd_imitate(args) -> None:
         exclude += tuple(name for name in envs.spec(args.env).feature_names if name not in keep)
     try:
         result = imitate(args.env, args.controller, args.rules, args.max_conditions, args.num_envs, args.steps,
-                         args.seed, exclude=exclude, max_states=args.max_states)
+                         args.seed, exclude=exclude, max_states=args.max_states, action_mask=args.action_mask)
     except ValueError as e:
         raise UsageError(str(e)) from None
     result.policy.save(args.out)
