@@ -17,13 +17,18 @@ trained with it (its file says so) and every action legal where not, and counts 
   Such an episode's return is ``20 L`` minus its steps minus 9 per failed action, so where it wastes
   no action the gap is the extra length of its route alone.
 
-    python benchmarks/postman_greedy.py [--policies FILE...] [--episodes 100]
+Beside policy files it runs ``--controllers`` (``envs.postman.CONTROLLERS``: letter-order, nearest-letter)
+on each Postman env: the hand-written references a rule policy can be set against (deterministic, so
+their sampled run is the greedy one; they never try an illegal action, so no mask is needed).
+
+    python benchmarks/postman_greedy.py [--policies FILE...] [--controllers NAME...] [--episodes 100]
 
 Writes ``results/postman_greedy.json`` and ``results/postman_greedy.md``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -62,7 +67,26 @@ def start_states(params: postman.EnvParams, episodes: int) -> postman.EnvState:
     return jax.vmap(postman.Postman().reset_env, in_axes=(0, None))(keys, params)[1]
 
 
-def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """A controller of ``envs.postman.CONTROLLERS`` in a policy's place in :func:`run`: its
+    ``act``, a ``sample`` that is the same, and one-hot logits (never tied)."""
+
+    name: str
+    env: str
+    action_mask = False
+
+    def act(self, obs: np.ndarray, legal=None) -> np.ndarray:
+        return np.asarray(postman.CONTROLLERS[self.name](jnp.asarray(obs), (obs.shape[-1] - 2) // 5))
+
+    def masked_logits(self, obs: np.ndarray, legal=None) -> np.ndarray:
+        return np.eye(len(postman.ACTION_NAMES))[self.act(obs)]
+
+    def sample(self, obs: np.ndarray, rng, legal=None) -> np.ndarray:
+        return self.act(obs)
+
+
+def run(policy: RulePolicy | Controller, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
         rng: np.random.Generator) -> dict:
     """One episode of ``policy`` (greedy or sampled from ``rng``) from each start state [E], with the
     action mask if the policy was trained with it -> returns [E], cycled [E] bool, delivered [E] bool
@@ -103,9 +127,9 @@ def run(policy: RulePolicy, params: postman.EnvParams, state: postman.EnvState, 
             "tied": tied, "steps": steps}
 
 
-def measure(path: Path, episodes: int) -> dict:
-    """The figures of one policy file on ``episodes`` layouts (module docstring)."""
-    policy = RulePolicy.load(path)
+def measure(path: Path | Controller, episodes: int) -> dict:
+    """The figures of one policy file or controller on ``episodes`` layouts (module docstring)."""
+    policy = path if isinstance(path, Controller) else RulePolicy.load(path)
     _, params = envs.make(policy.env)
     state = start_states(params, episodes)
     greedy = run(policy, params, state, True, np.random.default_rng(0))
@@ -113,7 +137,9 @@ def measure(path: Path, episodes: int) -> dict:
     cycles, delivered = greedy["cycled"], greedy["delivered"]
     optimal = np.asarray(postman.optimal_values(params, state))
     return {
-        "policy": repo_relative(path), "env": policy.env, "episodes": episodes, "masked": policy.action_mask,
+        "policy": f"controller {policy.name}" if isinstance(policy, Controller) else repo_relative(path),
+        "env": policy.env, "episodes": episodes,
+        "masked": None if isinstance(policy, Controller) else policy.action_mask,  # a controller needs no mask
         "optimal_return": float(optimal.mean()),
         "greedy_return": float(greedy["returns"].mean()), "sampled_return": float(sampled["returns"].mean()),
         "greedy_cycle_episodes": int(cycles.sum()),
@@ -145,7 +171,7 @@ def report(rows: list[dict]) -> str:
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         f = _fmt
-        lines.append(f"| `{r['policy']}` | {r['env']} | {'yes' if r['masked'] else 'no'} | {f(r['optimal_return'])} | "
+        lines.append(f"| `{r['policy']}` | {r['env']} | {'—' if r['masked'] is None else 'yes' if r['masked'] else 'no'} | {f(r['optimal_return'])} | "
                      f"{f(r['greedy_return'])} | {f(r['sampled_return'])} | "
                      f"{r['greedy_cycle_episodes']} / {r['episodes']} | {f(r['greedy_cycle_return'])} | "
                      f"{f(r['greedy_no_cycle_return'])} | {r['greedy_tied_steps']} / {r['greedy_steps']} | "
@@ -159,6 +185,8 @@ def main() -> None:
     parser.add_argument("--policies", nargs="+", type=Path, default=DEFAULT_POLICIES,
                         help="NSAC policy files of Postman-v0 or Postman-Fixed-v0 (default: "
                              "results/policies/Postman-v0_masked)")
+    parser.add_argument("--controllers", nargs="*", default=[], choices=sorted(postman.CONTROLLERS),
+                        help="hand-written controllers to run on each of " + ", ".join(POSTMAN_IDS))
     parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
     parser.add_argument("--out", type=Path, default=RESULTS / "postman_greedy.json",
                         help="JSON file of the figures; the table goes beside it as .md")
@@ -177,7 +205,8 @@ def main() -> None:
         if env not in POSTMAN_IDS:
             parser.error(f"--policies: {path} is a policy of {env}; expected one of {', '.join(POSTMAN_IDS)}")
     rows = []
-    for path in args.policies:
+    controllers = [Controller(name, env) for name in args.controllers for env in POSTMAN_IDS]
+    for path in controllers + args.policies:
         rows.append(measure(path, args.episodes))
         print(json.dumps(rows[-1]), flush=True)
     write_json_atomic(args.out, {"rows": rows})

@@ -102,3 +102,17 @@ def test_batched_greedy_runs_match_the_one_state_reference():
         assert out["failed"] == sum(r["failed"] for r in refs) and out["edge"] == sum(r["edge"] for r in refs)
     # the fetching policy delivers letter 0 and then loops: its return includes the +20
     assert np.all(postman_greedy.run(FETCHES, params, state, True, np.random.default_rng(0))["returns"] > -params.max_steps)
+
+
+@pytest.mark.slow
+def test_a_controller_row_is_its_own_greedy_and_sampled_run():
+    """A controller's row: the same greedy and sampled return (it is deterministic), no mask
+    column, and letter-order's episodes deliver every letter with nothing wasted and no cycle."""
+    from benchmarks import postman_greedy
+
+    row = postman_greedy.measure(postman_greedy.Controller("letter-order", "Postman-v0"), 8)
+    assert row["policy"] == "controller letter-order" and row["masked"] is None
+    assert row["greedy_return"] == row["sampled_return"] <= row["optimal_return"]
+    assert row["greedy_delivered_episodes"] == 8 and row["greedy_cycle_episodes"] == 0
+    assert row["greedy_failed_actions"] == 0 and row["greedy_edge_moves"] == 0 and row["greedy_tied_steps"] == 0
+    assert "| — |" in postman_greedy.report([row])
