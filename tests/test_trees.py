@@ -311,6 +311,34 @@ def test_configs_validate_eagerly_and_take_the_papers_values():
         tree_learners.DSDTConfig(normalize_obs=True)
     with pytest.raises(ValueError, match="buffer_stages"):
         tree_learners.SympolConfig(buffer_stages=0)
+    with pytest.raises(ValueError, match="critic_init"):
+        tree_learners.DSDTConfig(critic_init="zeros")
+
+
+def test_critic_init_lecun_normal_is_flax_dense_default_and_is_left_out_of_the_stored_config():
+    """``critic_init = "lecun_normal"`` draws the critic as a stack of flax ``Dense`` layers with
+    their default initialisers (the authors' ``mlp.py``); the default stays orthogonal and out of
+    ``to_dict``, so cells stored before the field match."""
+    import flax.linen as nn
+
+    class Plain(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            for width in (8, 8):
+                x = nn.relu(nn.Dense(width)(x))
+            return nn.Dense(1)(x)[..., 0]
+
+    obs = jnp.ones((3, 4))
+    key = jax.random.key(3)
+    config = tree_learners.DSDTConfig(env="CartPole-v1", hidden=(8, 8), critic_init="lecun_normal")
+    ours = tree_learners.make_dsdt_trainer(config).critic.init(key, obs)
+    plain = Plain().init(key, obs)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), ours, plain))
+    orthogonal = tree_learners.make_dsdt_trainer(tree_learners.DSDTConfig(env="CartPole-v1", hidden=(8, 8)))
+    assert not jnp.array_equal(orthogonal.critic.init(key, obs)["params"]["Dense_0"]["kernel"],
+                               plain["params"]["Dense_0"]["kernel"])
+    assert "critic_init" not in tree_learners.DSDTConfig(env="CartPole-v1").to_dict()
+    assert config.to_dict()["critic_init"] == "lecun_normal"
 
 
 def authors_loop(total, envs, steps, dynamic_buffer, dynamic_batch, stages=8):

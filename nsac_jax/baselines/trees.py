@@ -37,8 +37,8 @@ Per-env hyperparameters are the authors' tuned ones (``configs.py`` of their rep
 | others (their argument defaults) | 8 | 32 | 5 | 0.99 | 0.95 | 0.01 | 0.5 | 1e-3 / 1e-3 / 1e-3 | 1e-3 |
 
 Everywhere: clip range 0.1, minibatch 64, no advantage normalisation on the three tuned envs
-(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256 with ReLU (theirs;
-our orthogonal initialisation, theirs flax's default), 1M steps. Their
+(on elsewhere), gradient clipping at 1000 (i.e. none), critic MLP 256x256 with ReLU (our
+orthogonal initialisation; theirs, flax's default, with ``critic_init = "lecun_normal"``), 1M steps. Their
 tuned configs also switch on stochastic weight averaging (``optax_swag``); that transformation
 only gathers iterate statistics in the optimizer state and passes the updates through, and
 their evaluation reads the parameters, so it does not change the tree and is not run here.
@@ -81,9 +81,9 @@ from nsac_jax.baselines.ppo import PPOConfig, PPOState, PPOTrainer, RolloutShape
 from nsac_jax.core import trees
 from nsac_jax.core.rules import masked_logits
 from nsac_jax.learning.evaluate import episode_limit, evaluate
-from nsac_jax.learning.networks import MLP
+from nsac_jax.learning.networks import INITS, MLP
 from nsac_jax.learning.protocol import Phase, build_learner, train_function
-from nsac_jax.util.configfields import check_bool, check_float, check_int
+from nsac_jax.util.configfields import check_bool, check_choice, check_float, check_int, omit_at_default
 
 COMMON_DEFAULTS: dict[str, Any] = dict(
     lr_schedule="constant", clip_range=0.1, clip_schedule="constant", total_steps=1_000_000, normalize_obs=False,
@@ -113,10 +113,12 @@ class TreeConfig(PPOConfig):
     plateau_episodes: int = 5
     plateau_patience: int = 3
     plateau_factor: float = 0.5
+    critic_init: str = omit_at_default("orthogonal")
 
     def validate(self, spec=None):
         super().validate(spec)
         check_int("depth", self.depth, 1, 12)
+        check_choice("critic_init", self.critic_init, INITS)
         if self.normalize_obs:
             raise ValueError("normalize_obs: expected false (the tree's thresholds are read on raw observations)")
         check_bool("dynamic_buffer", self.dynamic_buffer)
@@ -270,8 +272,9 @@ class TreeTrainer(PPOTrainer):
 
     @property
     def critic(self) -> MLP:
-        """The value network, ReLU as the authors' critic (``mlp.py``): obs [N, d] -> [N]."""
-        return MLP(self.config.hidden, activation="relu")
+        """The value network, ReLU as the authors' critic (``mlp.py``), initialised as
+        ``critic_init`` says (theirs: "lecun_normal", flax's default): obs [N, d] -> [N]."""
+        return MLP(self.config.hidden, activation="relu", weight_init=self.config.critic_init)
 
     def actor_optimizer(self) -> optax.GradientTransformation:
         """The actor's optimizer of one averaged gradient."""

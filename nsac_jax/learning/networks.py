@@ -18,22 +18,30 @@ from nsac_jax.core.rules import entropy, masked_logits
 from nsac_jax.learning.normalize import identity
 from nsac_jax.learning.rollout import EnvRunner, Transition, collect
 
+INITS = ("orthogonal", "lecun_normal")
+
 
 class MLP(nn.Module):
     """MLP (tanh, or ``activation="relu"``): [N, d] -> [N, out] (out = 1 gives a value head
-    squeezed to [N]); orthogonal init, output gain 1 for a value head and 0.01 for logits."""
+    squeezed to [N]); ``weight_init`` "orthogonal": orthogonal weights, gain sqrt(2) in the hidden
+    layers and 1 for a value head or 0.01 for logits; "lecun_normal": flax's ``Dense`` default
+    everywhere. Biases start at 0."""
 
     hidden: Sequence[int]
     out: int = 1
     activation: str = "tanh"
+    weight_init: str = "orthogonal"
+
+    def _kernel_init(self, gain: float):
+        return nn.initializers.orthogonal(gain) if self.weight_init == "orthogonal" else nn.initializers.lecun_normal()
 
     @nn.compact
     def __call__(self, x):
         for h in self.hidden:
-            x = nn.Dense(h, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x)
+            x = nn.Dense(h, kernel_init=self._kernel_init(jnp.sqrt(2.0)))(x)
             x = nn.relu(x) if self.activation == "relu" else nn.tanh(x)
         scale = 1.0 if self.out == 1 else 0.01
-        y = nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(scale))(x)
+        y = nn.Dense(self.out, kernel_init=self._kernel_init(scale))(x)
         return y[..., 0] if self.out == 1 else y
 
 
