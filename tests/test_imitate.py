@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
-from envs import hvac
+from envs import hvac, postman
 from nsac_jax.cli.main import main
 from nsac_jax.core.rules import RuleEnsemble, logits, pad_ensemble
 from nsac_jax.learning.config import NSACConfig
@@ -171,18 +171,31 @@ def test_masked_cross_entropy_is_the_cross_entropy_over_legal_actions():
     assert np.all(np.isfinite(np.asarray(jax.hessian(masked_cross_entropy)(jnp.ones(6), (2, one)))))
 
 
+@pytest.mark.slow
 def test_masked_imitation_of_letter_order_on_postman_records_the_mask(tmp_path, capsys):
     """Fitted on its own states over the legal actions only, the rule policy's masked greedy action
-    is the letter-order controller's on every visited state; the file says it is masked, and
-    the mask is refused on an env without one."""
-    result = imitate("Postman-Fixed-v0", "letter-order", num_rules=6, max_conditions=3, num_envs=8, max_states=1600,
-                     action_mask=True)
-    assert result.policy.action_mask and result.agreement == 1.0   # unmasked, the same fit agrees on 98.8%
-    with pytest.raises(ValueError, match="action_mask"):
+    is the letter-order controller's on every visited state, and its file says it is masked. The
+    file, as a controller, acts with the env's masks."""
+    out = tmp_path / "masked.json"
+    assert main(["imitate", "--env", "Postman-Fixed-v0", "--controller", "letter-order", "--action-mask", "--rules", "6",
+                 "--num-envs", "8", "--max-states", "1600", "--out", str(out)]) == 0
+    assert "on 100.00% of 1600 visited states" in capsys.readouterr().out   # unmasked, the same fit: 98.8%
+    assert RulePolicy.load(out).action_mask
+    again = imitate("Postman-Fixed-v0", str(out), num_rules=6, num_envs=8, max_states=1600, action_mask=True)
+    assert again.agreement == 1.0   # the file's greedy actions over legal ones: the controller's
+    assert np.array_equal(again.actions, postman.CONTROLLERS["letter-order"](jnp.asarray(again.x), 3))
+
+
+def test_masked_imitation_refuses_with_one_line(tmp_path, capsys):
+    """The mask on an env without one, a controller that takes illegal actions (its masked loss
+    would be infinite, so the fit would stay empty), a Postman controller elsewhere."""
+    with pytest.raises(ValueError, match="--action-mask"):
         imitate("CartPole-v1", "constant:0", num_rules=1, steps=10, action_mask=True)
-    assert main(["imitate", "--env", "CartPole-v1", "--controller", "constant:0", "--action-mask",
-                 "--out", str(tmp_path / "p.json")]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "action_mask" in err
-    assert main(["imitate", "--env", "CartPole-v1", "--controller", "letter-order", "--out", str(tmp_path / "p.json")]) == 2
-    assert "not a Postman env" in capsys.readouterr().err
+    for env, controller, message in (("CartPole-v1", "constant:0", "--action-mask: CartPole-v1 has no action masks"),
+                                     ("Postman-Fixed-v0", "constant:pickup", "takes an illegal action"),
+                                     ("CartPole-v1", "letter-order", "not a Postman env")):
+        mask = ["--action-mask"] if "Postman" in env or controller == "constant:0" else []
+        assert main(["imitate", "--env", env, "--controller", controller, *mask, "--steps", "50",
+                     "--out", str(tmp_path / "p.json")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err

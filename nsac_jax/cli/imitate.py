@@ -12,8 +12,8 @@ def add_parser(sub, int_at_least, seed, formatter) -> None:
                        formatter_class=formatter)
     m.add_argument("--env", required=True, help="environment id the controller runs in")
     m.add_argument("--controller", required=True, help="rbc (the HVAC seasonal-setpoint controller, "
-                   "envs.hvac.rule_based_controller), letter-order or nearest-letter (Postman: letters in index "
-                   "order or nearest first, envs.postman.CONTROLLERS), constant:K (action index or name K) or a policy file")
+                   "envs.hvac.rule_based_controller), letter-order, letter-order-detour or nearest-letter (Postman: "
+                   "letters in index order, near ones first, or nearest first; envs.postman.CONTROLLERS), constant:K (action index or name K) or a policy file")
     m.add_argument("--out", required=True, help="output policy file")
     m.add_argument("--rules", type=int_at_least(1), default=12, help="rules per action")
     m.add_argument("--max-conditions", type=int_at_least(1), default=3, help="conditions per rule")

@@ -1,12 +1,12 @@
 """Imitation: fit a rule policy to an existing controller's actions on the states it visits.
 
-``imitate(env_id, controller)`` runs the controller (``controller(obs [N, d]) -> actions [N]``,
-jittable) in ``num_envs`` envs for ``steps`` steps each, then fits one rule ensemble per action by
+``imitate(env_id, controller)`` runs the controller (``controller(obs [N, d], legal [N, A] bool)
+-> actions [N]``, jittable; ``legal`` is all true unless the env runs masked) in ``num_envs`` envs for ``steps`` steps each, then fits one rule ensemble per action by
 supervised OGB with the softmax cross-entropy ``-log softmax(f(s))[a_controller(s)]``: the NSAC
 actor's boosting step (``core.boosting.boost_step``), grown ``num_rules`` times, the weights refit
 by Newton steps with the L2 penalty ``reg`` after every rule. The result is a ``RulePolicy`` that
 ``nsac train --init-policy`` can start from. ``controller_from_spec`` reads the CLI's
-``rbc | letter-order | nearest-letter | constant:K | FILE``.
+``rbc | letter-order | letter-order-detour | nearest-letter | constant:K | FILE``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from nsac_jax.learning.rollout import collect, reset_runner
 from nsac_jax.policies.policy import PolicyFormatError, RulePolicy, same_names
 from nsac_jax.util.seeds import seed_key
 
-Controller = Callable[[jax.Array], jax.Array]
+Controller = Callable[[jax.Array, jax.Array], jax.Array]
 
 
 def cross_entropy(score: jax.Array, action: jax.Array) -> jax.Array:
@@ -40,11 +40,12 @@ def masked_cross_entropy(score: jax.Array, target: tuple[jax.Array, jax.Array]) 
     return -jax.nn.log_softmax(masked_logits(score, mask))[action]
 
 
-def controller_from_spec(text: str, env_id: str) -> Controller:
-    """``"rbc"`` (``envs.hvac.rule_based_controller``, envs with a ``month`` feature),
-    ``"letter-order"`` or ``"nearest-letter"`` (``envs.postman.CONTROLLERS``, the Postman envs),
-    ``"constant:K"`` (action index or name K) or a rule-policy file's greedy policy (for ``env_id``
-    or an env with the same feature and action names). ``ValueError`` names the problem."""
+def controller_from_spec(text: str, env_id: str) -> tuple[Controller, bool]:
+    """``"rbc"`` (``envs.hvac.rule_based_controller``, envs with a ``month`` feature), a name of
+    ``envs.postman.CONTROLLERS`` (the Postman envs), ``"constant:K"`` (action index or name K) or a
+    rule-policy file's greedy policy (for ``env_id`` or an env with the same feature and action
+    names; a file trained with masks acts over the legal actions). -> (controller, whether it needs
+    the env's action masks). ``ValueError`` names the problem."""
     import envs
     from envs import hvac, postman
 
@@ -52,12 +53,12 @@ def controller_from_spec(text: str, env_id: str) -> Controller:
     if text == "rbc":
         if "month" not in spec.feature_names:
             raise ValueError(f"--controller: rbc needs a 'month' feature; {env_id} has none")
-        return lambda obs: hvac.rule_based_controller(obs, spec.feature_names)
+        return (lambda obs, legal: hvac.rule_based_controller(obs, spec.feature_names)), False
     if text in postman.CONTROLLERS:
-        num_letters = (spec.obs_dim - 2) // 5
+        num_letters = postman.num_letters_of(spec.obs_dim)
         if spec.feature_names != postman.feature_names(num_letters):
             raise ValueError(f"--controller: {text} is a Postman controller; {env_id} is not a Postman env")
-        return lambda obs: postman.CONTROLLERS[text](obs, num_letters)
+        return (lambda obs, legal: postman.CONTROLLERS[text](obs, num_letters)), False
     if text.startswith("constant:"):
         name = text.split(":", 1)[1]
         if name in spec.action_names:
@@ -67,17 +68,17 @@ def controller_from_spec(text: str, env_id: str) -> Controller:
         else:
             raise ValueError(f"--controller: constant:{name} is neither an action index in [0, {spec.num_actions - 1}] "
                              f"nor an action name of {env_id}")
-        return lambda obs: jnp.full(obs.shape[:-1], action, jnp.int32)
+        return (lambda obs, legal: jnp.full(obs.shape[:-1], action, jnp.int32)), False
     try:
         policy = RulePolicy.load(text)
     except PolicyFormatError as e:
-        raise ValueError("--controller: expected rbc, letter-order, nearest-letter, constant:K or a policy "
+        raise ValueError(f"--controller: expected rbc, {', '.join(postman.CONTROLLERS)}, constant:K or a policy "
                          f"file; {e}") from None
     if not same_names(policy, spec):
         raise ValueError(f"--controller: the policy is for {policy.env!r}, not for {env_id!r} "
                          "(different observation or action names)")
     ensemble = policy.ensemble
-    return lambda obs: greedy_actions(ensemble, obs)
+    return (lambda obs, legal: greedy_actions(ensemble, obs, legal if policy.action_mask else None)), policy.action_mask
 
 
 @dataclasses.dataclass
@@ -106,7 +107,7 @@ def visited(env_id: str, controller: Controller, num_envs: int, steps: int, key:
         runner = reset_runner(reset_key, env, params, num_envs, masked)
 
         def act(_key, obs, mask):
-            return controller(obs).astype(jnp.int32), jnp.zeros(mask.shape, jnp.float32)
+            return controller(obs, mask).astype(jnp.int32), jnp.zeros(mask.shape, jnp.float32)
 
         _, traj = collect(key, env, params, runner, act, steps)
         n = num_envs * steps
@@ -152,7 +153,9 @@ def imitate(env_id: str, controller: Controller | str, num_rules: int = 12, max_
     rules may not test (e.g. an HVAC env's setpoints, which repeat the controller's previous
     action and would let the rules copy it instead of its reason). ``action_mask``: the policy
     runs with the env's action masks (its file says so, as ``nsac train --action-mask``'s): fitted
-    and measured over the legal actions only; ``ValueError`` on an env without masks.
+    and measured over the legal actions only; ``ValueError`` on an env without masks, and where the
+    controller takes an illegal action (whose masked loss would be infinite, so no step could lower
+    it). A controller that is a masked policy file runs with the env's masks either way.
     -> :class:`Imitation`."""
     import envs
     from nsac_jax.learning.evaluate import episode_limit
@@ -162,11 +165,14 @@ def imitate(env_id: str, controller: Controller | str, num_rules: int = 12, max_
     if unknown:
         raise ValueError(f"exclude: {unknown} are not features of {env_id}")
     if action_mask and not spec.has_action_mask:
-        raise ValueError(f"action_mask: {env_id} has no action masks")
-    if isinstance(controller, str):
-        controller = controller_from_spec(controller, env_id)
+        raise ValueError(f"--action-mask: {env_id} has no action masks")
+    controller, needs_mask = controller_from_spec(controller, env_id) if isinstance(controller, str) else (controller, False)
     steps = episode_limit(envs.make(env_id)[1]) if steps is None else steps
-    x, actions, legal = visited(env_id, controller, num_envs, steps, seed_key(seed), action_mask)
+    x, actions, legal = visited(env_id, controller, num_envs, steps, seed_key(seed), action_mask or needs_mask)
+    illegal = ~legal[np.arange(len(actions)), actions]
+    if action_mask and illegal.any():
+        raise ValueError(f"--action-mask: the controller takes an illegal action on {int(illegal.sum())} of "
+                         f"{len(actions)} visited states; a masked policy cannot imitate it")
     fit = np.unique(np.linspace(0, len(x) - 1, min(max_states, len(x))).round().astype(int))
     allowed = np.array([name not in exclude for name in spec.feature_names])
     ensemble = fit_imitation(x[fit], actions[fit], spec.num_actions, num_rules, max_conditions, num_thresholds, reg,
