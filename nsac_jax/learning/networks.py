@@ -33,6 +33,8 @@ class MLP(nn.Module):
     weight_init: str = "orthogonal"
 
     def _kernel_init(self, gain: float):
+        if self.weight_init not in INITS:
+            raise ValueError(f"weight_init: expected one of {', '.join(INITS)}, got {self.weight_init!r}")
         return nn.initializers.orthogonal(gain) if self.weight_init == "orthogonal" else nn.initializers.lecun_normal()
 
     @nn.compact
