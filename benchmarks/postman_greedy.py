@@ -68,7 +68,7 @@ def start_states(params: postman.EnvParams, episodes: int) -> postman.EnvState:
 
 
 @dataclasses.dataclass(frozen=True)
-class Controller:
+class ControllerRun:
     """A controller of ``envs.postman.CONTROLLERS`` in a policy's place in :func:`run`: its
     ``act``, a ``sample`` that is the same, and one-hot logits (never tied)."""
 
@@ -77,7 +77,7 @@ class Controller:
     action_mask = False
 
     def act(self, obs: np.ndarray, legal=None) -> np.ndarray:
-        return np.asarray(postman.CONTROLLERS[self.name](jnp.asarray(obs), (obs.shape[-1] - 2) // 5))
+        return np.asarray(postman.CONTROLLERS[self.name](jnp.asarray(obs), postman.num_letters_of(obs.shape[-1])))
 
     def masked_logits(self, obs: np.ndarray, legal=None) -> np.ndarray:
         return np.eye(len(postman.ACTION_NAMES))[self.act(obs)]
@@ -86,7 +86,7 @@ class Controller:
         return self.act(obs)
 
 
-def run(policy: RulePolicy | Controller, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
+def run(policy: RulePolicy | ControllerRun, params: postman.EnvParams, state: postman.EnvState, greedy: bool,
         rng: np.random.Generator) -> dict:
     """One episode of ``policy`` (greedy or sampled from ``rng``) from each start state [E], with the
     action mask if the policy was trained with it -> returns [E], cycled [E] bool, delivered [E] bool
@@ -127,9 +127,9 @@ def run(policy: RulePolicy | Controller, params: postman.EnvParams, state: postm
             "tied": tied, "steps": steps}
 
 
-def measure(path: Path | Controller, episodes: int) -> dict:
+def measure(path: Path | ControllerRun, episodes: int) -> dict:
     """The figures of one policy file or controller on ``episodes`` layouts (module docstring)."""
-    policy = path if isinstance(path, Controller) else RulePolicy.load(path)
+    policy = path if isinstance(path, ControllerRun) else RulePolicy.load(path)
     _, params = envs.make(policy.env)
     state = start_states(params, episodes)
     greedy = run(policy, params, state, True, np.random.default_rng(0))
@@ -137,9 +137,9 @@ def measure(path: Path | Controller, episodes: int) -> dict:
     cycles, delivered = greedy["cycled"], greedy["delivered"]
     optimal = np.asarray(postman.optimal_values(params, state))
     return {
-        "policy": f"controller {policy.name}" if isinstance(policy, Controller) else repo_relative(path),
+        "policy": f"controller {policy.name}" if isinstance(policy, ControllerRun) else repo_relative(path),
         "env": policy.env, "episodes": episodes,
-        "masked": None if isinstance(policy, Controller) else policy.action_mask,  # a controller needs no mask
+        "masked": None if isinstance(policy, ControllerRun) else policy.action_mask,  # a controller needs no mask
         "optimal_return": float(optimal.mean()),
         "greedy_return": float(greedy["returns"].mean()), "sampled_return": float(sampled["returns"].mean()),
         "greedy_cycle_episodes": int(cycles.sum()),
@@ -205,7 +205,7 @@ def main() -> None:
         if env not in POSTMAN_IDS:
             parser.error(f"--policies: {path} is a policy of {env}; expected one of {', '.join(POSTMAN_IDS)}")
     rows = []
-    controllers = [Controller(name, env) for name in args.controllers for env in POSTMAN_IDS]
+    controllers = [ControllerRun(name, env) for name in args.controllers for env in POSTMAN_IDS]
     for path in controllers + args.policies:
         rows.append(measure(path, args.episodes))
         print(json.dumps(rows[-1]), flush=True)

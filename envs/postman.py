@@ -37,7 +37,7 @@ from flax import struct
 from gymnax.environments import environment, spaces
 
 ACTION_NAMES = ("south", "north", "east", "west", "pickup", "dropoff")
-PICKUP, DROPOFF = 4, 5
+SOUTH, NORTH, EAST, WEST, PICKUP, DROPOFF = range(6)
 # (row, col) displacement of each action.
 _MOVES = jnp.array([[1, 0], [-1, 0], [0, 1], [0, -1], [0, 0], [0, 0]], jnp.int32)
 
@@ -46,6 +46,11 @@ WAITING, CARRIED, DELIVERED = 0, 1, 2
 # Postman-Fixed-v0's letters, (pickup_row, pickup_col, dest_row, dest_col) on the 5 x 5 grid:
 # listed, not drawn. Taxi's four stops R (0, 0), G (0, 4), Y (4, 0), B (4, 3) and the centre.
 FIXED_LAYOUT = ((0, 0, 4, 3), (0, 4, 2, 2), (4, 0, 0, 4))
+
+
+def num_letters_of(obs_dim: int) -> int:
+    """L of an observation of ``obs_dim = 2 + 5 L`` entries."""
+    return (obs_dim - 2) // 5
 
 
 def feature_names(num_letters: int) -> tuple[str, ...]:
@@ -319,15 +324,18 @@ def _letter_targets(obs: jax.Array, num_letters: int) -> tuple[jax.Array, jax.Ar
 
 
 def _controller(obs: jax.Array, num_letters: int, choose) -> jax.Array:
-    """Dropoff where a carried letter's destination is here, else pickup where a waiting letter's
-    pickup cell is, else one move toward the letter ``choose(offset [..., L, 2], unfinished
-    [..., L]) -> [...]`` picks (rows first, then columns). -> int32 actions ``[...]``."""
+    """Dropoff where a carried letter's destination is here (before a pickup on the same cell),
+    else pickup where a waiting letter's pickup cell is, else one move toward the letter
+    ``choose(offset [..., L, 2], open [..., L]) -> [...]`` picks among the open ones (unfinished,
+    next cell elsewhere), rows first, then columns. -> int32 actions ``[...]``; where every letter
+    is delivered (the episode has ended) the action is arbitrary."""
     offset, unfinished, here = _letter_targets(obs, num_letters)
-    status = obs[..., 2::5][..., :num_letters]
+    carried = obs[..., 2::5][..., :num_letters] == CARRIED
     letter = choose(offset, unfinished & ~here)
     step = jnp.take_along_axis(offset, letter[..., None, None], axis=-2)[..., 0, :]
-    move = jnp.where(step[..., 0] > 0, 0, jnp.where(step[..., 0] < 0, 1, jnp.where(step[..., 1] > 0, 2, 3)))
-    return jnp.where(jnp.any(here & (status == CARRIED), axis=-1), DROPOFF,
+    move = jnp.where(step[..., 0] > 0, SOUTH, jnp.where(step[..., 0] < 0, NORTH,
+                                                        jnp.where(step[..., 1] > 0, EAST, WEST)))
+    return jnp.where(jnp.any(here & carried, axis=-1), DROPOFF,
                      jnp.where(jnp.any(here, axis=-1), PICKUP, move)).astype(jnp.int32)
 
 
@@ -342,8 +350,8 @@ def letter_order_controller(obs: jax.Array, num_letters: int) -> jax.Array:
 
 def nearest_letter_controller(obs: jax.Array, num_letters: int) -> jax.Array:
     """As :func:`letter_order_controller`, but toward the unfinished letter whose next cell is
-    nearest (Manhattan distance; ties to the lower index). It compares sums of offsets across
-    letters, which no single threshold test does. ``obs [..., 2 + 5L]`` -> int32 ``[...]``."""
+    nearest (Manhattan distance; ties to the lower index). It compares sums of absolute offsets
+    across letters, which no single threshold test does. ``obs [..., 2 + 5L]`` -> int32 ``[...]``."""
     def nearest(offset, open_):
         distance = jnp.sum(jnp.abs(offset), axis=-1)
         return jnp.argmin(jnp.where(open_, distance, jnp.inf), axis=-1)
@@ -351,4 +359,24 @@ def nearest_letter_controller(obs: jax.Array, num_letters: int) -> jax.Array:
     return _controller(obs, num_letters, nearest)
 
 
-CONTROLLERS = {"letter-order": letter_order_controller, "nearest-letter": nearest_letter_controller}
+DETOUR_RADIUS = 2
+
+
+def detour_controller(obs: jax.Array, num_letters: int, radius: int = DETOUR_RADIUS) -> jax.Array:
+    """As :func:`letter_order_controller`, but letters near the postman go first: the first
+    letter (index order) whose next cell is within 1 row and 1 column, else within 2, ... up to
+    ``radius``, else the first unfinished letter. Each ring is a box test on one letter's offsets,
+    so a rule ensemble can say it: per move, letter, status and ring, "status_i tests, the offset's
+    row in [1, r], its column in [-r, r]", the inner rings weighing more, and every ring more than
+    the letter-order rules. Never cycles: the chosen letter's ring never widens before it is
+    handed. ``obs [..., 2 + 5L]`` -> int32 ``[...]``."""
+    def nearest_ring_then_in_order(offset, open_):
+        ring = jnp.where(open_, jnp.max(jnp.abs(offset), axis=-1), jnp.inf)   # Chebyshev distance
+        key = jnp.where(ring <= radius, ring, radius + 1)   # beyond the radius: one ring
+        return jnp.argmin(jnp.where(open_, key, jnp.inf), axis=-1)   # ties: the lower index
+
+    return _controller(obs, num_letters, nearest_ring_then_in_order)
+
+
+CONTROLLERS = {"letter-order": letter_order_controller, "letter-order-detour": detour_controller,
+               "nearest-letter": nearest_letter_controller}

@@ -339,7 +339,8 @@ def test_fixed_layout_optimum_matches_an_independent_search():
 
 
 def _reference_controller(obs, num_letters, nearest):
-    """Pure-Python reading of ``envs.postman``'s controllers on one observation (a list)."""
+    """Pure-Python reading of ``envs.postman``'s controllers on one observation (a list):
+    ``nearest`` False (letter-order), True (nearest-letter) or "detour" (letter-order-detour)."""
     letters = [obs[2 + 5 * i: 7 + 5 * i] for i in range(num_letters)]
     targets = [(status, (pr, pc) if status == 0 else (dr, dc)) for status, pr, pc, dr, dc in letters]
     if any(s == 1 and t == (0, 0) for s, t in targets):
@@ -347,10 +348,13 @@ def _reference_controller(obs, num_letters, nearest):
     if any(s == 0 and t == (0, 0) for s, t in targets):
         return PICKUP
     open_ = [i for i, (s, t) in enumerate(targets) if s != 2 and t != (0, 0)]
-    if nearest:
+    chosen = open_[0]
+    if nearest is True:
         chosen = min(open_, key=lambda i: (abs(targets[i][1][0]) + abs(targets[i][1][1]), i))
-    else:
-        chosen = open_[0]
+    elif nearest == "detour":
+        rings = [(max(abs(targets[i][1][0]), abs(targets[i][1][1])), i) for i in open_]
+        ring, first = min(rings)
+        chosen = first if ring <= postman.DETOUR_RADIUS else open_[0]
     dr, dc = targets[chosen][1]
     return SOUTH if dr > 0 else NORTH if dr < 0 else EAST if dc > 0 else WEST
 
@@ -360,17 +364,17 @@ def test_controllers_match_a_pure_python_reference_on_random_states():
     states = _random_states(jax.random.key(5), 256, params)
     unfinished = ~np.all(np.asarray(states.status) == postman.DELIVERED, axis=1)
     obs = np.asarray(jax.vmap(ENV.get_obs)(states))[unfinished]
-    for name, nearest in (("letter-order", False), ("nearest-letter", True)):
+    for name, nearest in (("letter-order", False), ("nearest-letter", True), ("letter-order-detour", "detour")):
         actions = np.asarray(postman.CONTROLLERS[name](jnp.asarray(obs), params.num_letters))
         expected = [_reference_controller(o.tolist(), params.num_letters, nearest) for o in obs]
         assert actions.tolist() == expected, name
         assert set(expected) == set(range(6))   # the states exercise every branch
 
 
-def test_controllers_deliver_every_letter_with_legal_actions_only_and_letter_order_never_cycles():
+def test_controllers_deliver_every_letter_with_legal_actions_only_and_never_cycle():
     """On 200 random layouts and on every start cell of the fixed one, each controller's episode
-    delivers every letter, takes no illegal action, and letter-order never revisits a (cell,
-    statuses) state; each return is at most the exact optimum."""
+    delivers every letter, takes no illegal action and never revisits a (cell, statuses) state;
+    each return is at most the exact optimum."""
     fixed = postman.EnvParams(layout=postman.FIXED_LAYOUT)
     cases = ((postman.EnvParams(), _reset_batch(jax.random.key(8), 200, postman.EnvParams())[1]),
              (fixed, postman.fixed_start_states(fixed)))
@@ -394,7 +398,33 @@ def test_controllers_deliver_every_letter_with_legal_actions_only_and_letter_ord
             assert np.all(done), name
             assert np.all(legal | was_done), name
             assert np.all(np.asarray(returns) <= optimal + 1e-4), name
-            if name == "letter-order":
-                for i in range(len(code)):
-                    visited = code[i][~was_done[i]]
-                    assert len(set(visited.tolist())) == len(visited)
+            for i in range(len(code)):
+                visited = code[i][~was_done[i]]
+                assert len(set(visited.tolist())) == len(visited), name
+
+
+def test_controllers_on_hand_made_states():
+    """Dropoff comes before a pickup on the same cell; a delivered letter's offsets are ignored;
+    nearest-letter breaks a distance tie toward the lower index; letter-order-detour takes the
+    first letter of the innermost ring (1, then 2 rows and columns) first, a farther one only in
+    index order."""
+    def act(name, pos, pickup, dest, status):
+        obs = ENV.get_obs(_state(pos, pickup, dest, status))
+        return int(postman.CONTROLLERS[name](obs, len(pickup)))
+
+    for name in postman.CONTROLLERS:
+        # letter 0 carried to (2, 2), letter 1 waiting at (2, 2): deliver first
+        assert act(name, (2, 2), [(0, 0), (2, 2)], [(2, 2), (4, 4)], [1, 0]) == DROPOFF
+        # letter 0 delivered (its destination far south); letter 1 waits to the east
+        assert act(name, (2, 0), [(0, 0), (2, 3)], [(4, 0), (0, 3)], [2, 0]) == EAST
+    # letters 1 and 2 both 2 away, north and west; letter 0 farther, south
+    layout = dict(pos=(2, 2), pickup=[(4, 4), (0, 2), (2, 0)], dest=[(0, 0)] * 3, status=[0, 0, 0])
+    assert act("nearest-letter", **layout) == NORTH
+    assert act("letter-order", **layout) == SOUTH
+    assert act("letter-order-detour", **layout) == SOUTH   # all three within 2 rows and columns: the first
+    far = dict(layout, pickup=[(0, 4), (4, 2), (4, 1)], pos=(0, 0))   # letter 0 4 columns east, the others 4 rows south
+    assert act("letter-order-detour", **far) == EAST and act("nearest-letter", **far) == EAST
+    near = dict(far, pickup=[(0, 4), (1, 1), (4, 1)])   # letter 1 now one row and column away
+    assert act("letter-order-detour", **near) == SOUTH and act("letter-order", **near) == EAST
+    inner = dict(layout, pickup=[(4, 4), (2, 0), (2, 3)])   # letters 0, 1 two away, letter 2 one: ring 1 first
+    assert act("letter-order-detour", **inner) == EAST and act("letter-order", **inner) == SOUTH

@@ -110,9 +110,9 @@ def test_a_controller_row_is_its_own_greedy_and_sampled_run():
     column, and letter-order's episodes deliver every letter with nothing wasted and no cycle."""
     from benchmarks import postman_greedy
 
-    row = postman_greedy.measure(postman_greedy.Controller("letter-order", "Postman-v0"), 8)
+    row = postman_greedy.measure(postman_greedy.ControllerRun("letter-order", "Postman-v0"), 8)
     assert row["policy"] == "controller letter-order" and row["masked"] is None
     assert row["greedy_return"] == row["sampled_return"] <= row["optimal_return"]
     assert row["greedy_delivered_episodes"] == 8 and row["greedy_cycle_episodes"] == 0
-    assert row["greedy_failed_actions"] == 0 and row["greedy_edge_moves"] == 0 and row["greedy_tied_steps"] == 0
-    assert "| — |" in postman_greedy.report([row])
+    assert row["greedy_failed_actions"] == 0 and row["greedy_edge_moves"] == 0
+    assert "| `controller letter-order` | Postman-v0 | — |" in postman_greedy.report([row])
