@@ -14,16 +14,20 @@ MOVE = {postman.SOUTH: (0, 1), postman.NORTH: (0, -1), postman.EAST: (1, 1), pos
 
 
 def _visited_states(params, num=128, steps=24):
-    """Observations [N, d] and masks [N, 6] of random walks from random resets."""
-    keys = jax.random.split(jax.random.key(11), num)
-    _, state = jax.vmap(ENV.reset_env, in_axes=(0, None))(keys, params)
-    step = jax.jit(jax.vmap(ENV.step_env, in_axes=(None, 0, 0, None)))
-    obs, masks = [], []
-    for t in range(steps):
-        obs.append(jax.vmap(ENV.get_obs)(state))
-        masks.append(jax.vmap(ENV.action_mask, in_axes=(0, None))(state, params))
-        state = step(jax.random.key(0), state, jax.random.randint(jax.random.key(t), (num,), 0, 6), params)[1]
-    obs, masks = np.concatenate(obs), np.concatenate(masks)
+    """Observations [N, d] and masks [N, 6] of random walks from random resets (unfinished ones)."""
+    @jax.jit
+    def walk(key):
+        _, state = jax.vmap(ENV.reset_env, in_axes=(0, None))(jax.random.split(key, num), params)
+
+        def body(state, step_key):
+            seen = jax.vmap(ENV.get_obs)(state), jax.vmap(ENV.action_mask, in_axes=(0, None))(state, params)
+            action = jax.random.randint(step_key, (num,), 0, 6)
+            state = jax.vmap(ENV.step_env, in_axes=(None, 0, 0, None))(step_key, state, action, params)[1]
+            return state, seen
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+    obs, masks = (np.asarray(a).reshape(num * steps, -1) for a in walk(jax.random.key(11)))
     unfinished = ~np.all(obs[:, 2::5] == postman.DELIVERED, axis=1)
     return obs[unfinished], masks[unfinished]
 
