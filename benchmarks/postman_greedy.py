@@ -180,6 +180,33 @@ def report(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def add_run_flags(parser: OneLineParser, default_out: Path) -> None:
+    """``--episodes`` and ``--out``, as this script and ``postman_rules.py`` take them."""
+    parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
+    parser.add_argument("--out", type=Path, default=default_out,
+                        help="JSON file of the figures; the table goes beside it as .md")
+
+
+def parse_run_flags(parser: OneLineParser):
+    """The parsed arguments, ``--episodes`` refused with one line below 1."""
+    args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes: expected an integer >= 1, got {args.episodes}")
+    return args
+
+
+def measure_all(items: list, episodes: int, out: Path) -> None:
+    """:func:`measure` each policy file or controller run, printing each row as it comes, then
+    write ``out`` (JSON) and the table beside it (.md)."""
+    rows = []
+    for item in items:
+        rows.append(measure(item, episodes))
+        print(json.dumps(rows[-1]), flush=True)
+    write_json_atomic(out, {"rows": rows})
+    write_text_atomic(out.with_suffix(".md"), report(rows))
+    print(report(rows))
+
+
 def main() -> None:
     parser = OneLineParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--policies", nargs="+", type=Path, default=DEFAULT_POLICIES,
@@ -187,12 +214,8 @@ def main() -> None:
                              "results/policies/Postman-v0_masked)")
     parser.add_argument("--controllers", nargs="*", default=[], choices=sorted(postman.CONTROLLERS),
                         help="hand-written controllers to run on each of " + ", ".join(POSTMAN_IDS))
-    parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "postman_greedy.json",
-                        help="JSON file of the figures; the table goes beside it as .md")
-    args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes: expected an integer >= 1, got {args.episodes}")
+    add_run_flags(parser, RESULTS / "postman_greedy.json")
+    args = parse_run_flags(parser)
     if not args.policies:
         parser.error("--policies: no policy files given (and none in results/policies/Postman-v0_masked)")
     for path in args.policies:
@@ -204,14 +227,8 @@ def main() -> None:
             parser.error(f"--policies: {err}")
         if env not in POSTMAN_IDS:
             parser.error(f"--policies: {path} is a policy of {env}; expected one of {', '.join(POSTMAN_IDS)}")
-    rows = []
     controllers = [ControllerRun(name, env) for name in args.controllers for env in POSTMAN_IDS]
-    for path in controllers + args.policies:
-        rows.append(measure(path, args.episodes))
-        print(json.dumps(rows[-1]), flush=True)
-    write_json_atomic(args.out, {"rows": rows})
-    write_text_atomic(args.out.with_suffix(".md"), report(rows))
-    print(report(rows))
+    measure_all(controllers + args.policies, args.episodes, args.out)
 
 
 if __name__ == "__main__":

@@ -21,15 +21,12 @@ and Postman-Fixed-v0) and ``results/postman_rules.{json,md}``: their rows of
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import envs
 from benchmarks import postman_greedy
 from benchmarks.bench_common import RESULTS, OneLineParser
 from envs import postman
 from nsac_jax.core.rule_text import Condition, Rule
 from nsac_jax.policies.policy import RulePolicy
-from nsac_jax.util.files import write_json_atomic, write_text_atomic
 
 OUT = RESULTS / "policies" / "Postman_hand"
 # (controller, rings of its detour tier): letter-order has none.
@@ -81,23 +78,15 @@ def controller_rules(env_id: str, controller: str) -> RulePolicy:
 
 def main() -> None:
     parser = OneLineParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=int, default=100, help="layouts per policy (default 100)")
-    parser.add_argument("--out", type=Path, default=RESULTS / "postman_rules.json",
-                        help="JSON file of the figures; the table goes beside it as .md")
-    args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes: expected an integer >= 1, got {args.episodes}")
-    rows = []
+    postman_greedy.add_run_flags(parser, RESULTS / "postman_rules.json")
+    args = postman_greedy.parse_run_flags(parser)
+    items = []
     for env_id in postman_greedy.POSTMAN_IDS:
         for name in HAND_WRITTEN:
             path = OUT / f"{env_id}_{name}.json"
             controller_rules(env_id, name).save(path)
-            for item in (postman_greedy.ControllerRun(name, env_id), path):
-                rows.append(postman_greedy.measure(item, args.episodes))
-                print(rows[-1], flush=True)
-    write_json_atomic(args.out, {"rows": rows})
-    write_text_atomic(args.out.with_suffix(".md"), postman_greedy.report(rows))
-    print(postman_greedy.report(rows))
+            items += [postman_greedy.ControllerRun(name, env_id), path]
+    postman_greedy.measure_all(items, args.episodes, args.out)
 
 
 if __name__ == "__main__":
