@@ -168,3 +168,52 @@ def test_cli_action_mask_flag_is_refused_in_one_line_on_an_env_without_masks(cap
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["nsac train: action_mask: expected false for CartPole-v1, which has no action masks, got True"]
     assert main(["train", "--env", "Postman-v0", "--algo", "qtable", "--action-mask", "--total-steps", "-3"]) == 2
+
+
+class _Logits:
+    """A stand-in actor whose parameters are its logits, so a loss's gradient is the functional one."""
+
+    @staticmethod
+    def apply(params, obs):
+        return params
+
+
+@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+def test_masked_a2c_and_ppo_losses_give_illegal_logits_no_gradient(algo):
+    """MaskablePPO's convention: the policy loss (A2C's, PPO's clipped surrogate and entropy) on
+    logits with illegal ones at -inf has a finite gradient that is 0 on every illegal logit, also
+    with one legal action, and not 0 on the legal ones."""
+    from nsac_jax.baselines import ppo
+    from nsac_jax.learning.networks import policy_loss
+
+    logits = jax.random.normal(jax.random.key(2), (3, 6))
+    legal = jnp.array([[True, False, True, True, False, False], [False] * 5 + [True], [True] * 4 + [False] * 2])
+    action, adv = jnp.array([2, 5, 0]), jnp.array([1.0, -0.5, 2.0])
+
+    def loss(z):
+        if algo == "a2c":
+            return policy_loss(_Logits, z, None, action, adv, 0.01, legal)
+        logp = jax.nn.log_softmax(rules_lib.masked_logits(z, legal))
+        surrogate, entropy = ppo.clipped_surrogate(logp, action, jnp.zeros(3), adv, 0.2, False, legal)
+        return surrogate - 0.01 * entropy
+
+    grad = jax.grad(loss)(logits)
+    assert bool(jnp.all(jnp.isfinite(grad))) and bool(jnp.all(grad[~legal] == 0))
+    assert bool(jnp.any(grad[legal] != 0)) and bool(jnp.isfinite(loss(logits)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+def test_masked_a2c_and_ppo_update_and_act_over_legal_actions_only(algo):
+    """An update on masked Postman is finite; sampled and greedy actions are legal."""
+    from nsac_jax.baselines import a2c, ppo
+
+    module, config = {"a2c": (a2c, a2c.A2CConfig), "ppo": (ppo, ppo.PPOConfig)}[algo]
+    trainer = module.make_trainer(config(env="Postman-v0", action_mask=True, num_envs=4, rollout_steps=16,
+                                         total_steps=4 * 16 * 2))
+    state, metrics = jax.jit(trainer.update)(trainer.init(jax.random.key(0)))
+    assert bool(metrics["finite"])
+    obs, mask = state.runner.obs, state.runner.mask
+    draws = jax.vmap(lambda k: trainer.sample(state, k, obs, mask))(jax.random.split(jax.random.key(1), 200))
+    assert bool(jnp.all(jnp.take_along_axis(jnp.broadcast_to(mask, draws.shape + (6,)), draws[..., None], -1)))
+    assert bool(jnp.all(jnp.take_along_axis(mask, trainer.greedy(state, obs, mask)[:, None], -1)))
