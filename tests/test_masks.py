@@ -217,3 +217,24 @@ def test_masked_a2c_and_ppo_update_and_act_over_legal_actions_only(algo):
     draws = jax.vmap(lambda k: trainer.sample(state, k, obs, mask))(jax.random.split(jax.random.key(1), 200))
     assert bool(jnp.all(jnp.take_along_axis(jnp.broadcast_to(mask, draws.shape + (6,)), draws[..., None], -1)))
     assert bool(jnp.all(jnp.take_along_axis(mask, trainer.greedy(state, obs, mask)[:, None], -1)))
+
+
+@pytest.mark.parametrize("masked", [True, False])
+def test_masked_qtable_bootstrap_is_the_max_over_legal_next_actions(masked):
+    """One transition of a Q-table whose every row is 0 except dropoff at 1000. Dropoff is never
+    legal one step after a reset (no letter is carried yet), so the masked target is the reward
+    alone and the one changed entry moves by ``lr * (reward - q)``; unmasked, the bootstrap reads
+    the illegal 1000."""
+    config = qtable.QTableConfig(env="Postman-Fixed-v0", action_mask=masked, num_envs=1, rollout_steps=1,
+                                 total_steps=1, lr=0.5, lr_schedule="constant", gamma=0.9)
+    trainer = qtable.make_trainer(config)
+    state = trainer.init(jax.random.key(4))
+    q0 = jnp.zeros_like(state.q).at[:, 5].set(1000.0)
+    new = jax.jit(trainer.update)(state.replace(q=q0))[0].q
+    changed = np.argwhere(np.asarray(new != q0))
+    assert len(changed) == 1
+    s, a = changed[0]
+    delta = float(new[s, a] - q0[s, a])
+    rewards = (-1.0, -10.0)   # a move or a failed pickup, or (a = dropoff) a failed dropoff
+    expected = [0.5 * (r + (0.0 if masked else 0.9 * 1000.0) - float(q0[s, a])) for r in rewards]
+    assert min(abs(delta - e) for e in expected) < 1e-3, (delta, expected)
