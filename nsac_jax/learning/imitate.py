@@ -1,11 +1,12 @@
 """Imitation: fit a rule policy to an existing controller's actions on the states it visits.
 
 ``imitate(env_id, controller)`` runs the controller (``controller(obs [N, d], legal [N, A] bool)
--> actions [N]``, jittable; ``legal`` is all true unless the env runs masked) in ``num_envs`` envs for ``steps`` steps each, then fits one rule ensemble per action by
-supervised OGB with the softmax cross-entropy ``-log softmax(f(s))[a_controller(s)]``: the NSAC
-actor's boosting step (``core.boosting.boost_step``), grown ``num_rules`` times, the weights refit
-by Newton steps with the L2 penalty ``reg`` after every rule. The result is a ``RulePolicy`` that
-``nsac train --init-policy`` can start from. ``controller_from_spec`` reads the CLI's
+-> actions [N]``, jittable; ``legal`` is all true unless the env runs masked) in ``num_envs`` envs
+for ``steps`` steps each, then fits one rule ensemble per action by supervised OGB with the
+softmax cross-entropy ``-log softmax(f(s))[a_controller(s)]`` (over the legal actions only with
+``action_mask``): the NSAC actor's boosting step (``core.boosting.boost_step``), grown
+``num_rules`` times, the weights refit by Newton steps with the L2 penalty ``reg`` after every
+rule. The result is a ``RulePolicy`` that ``nsac train --init-policy`` can start from. ``controller_from_spec`` reads the CLI's
 ``rbc | letter-order | letter-order-detour | nearest-letter | constant:K | FILE``.
 """
 
