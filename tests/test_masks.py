@@ -219,6 +219,7 @@ def test_masked_a2c_and_ppo_update_and_act_over_legal_actions_only(algo):
     assert bool(jnp.all(jnp.take_along_axis(mask, trainer.greedy(state, obs, mask)[:, None], -1)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("masked", [True, False])
 def test_masked_qtable_bootstrap_is_the_max_over_legal_next_actions(masked):
     """One transition of a Q-table whose every row is 0 except dropoff at 1000. Dropoff is never

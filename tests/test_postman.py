@@ -5,6 +5,7 @@ import heapq
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import envs
 from envs import postman
@@ -371,6 +372,7 @@ def test_controllers_match_a_pure_python_reference_on_random_states():
         assert set(expected) == set(range(6))   # the states exercise every branch
 
 
+@pytest.mark.slow
 def test_controllers_deliver_every_letter_with_legal_actions_only_and_never_cycle():
     """On 200 random layouts and on every start cell of the fixed one, each controller's episode
     delivers every letter, takes no illegal action and never revisits a (cell, statuses) state;

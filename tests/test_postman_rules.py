@@ -51,6 +51,7 @@ def _chosen_letter(o, rings):
     return open_[0], offsets[open_[0]]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["letter-order", "letter-order-detour"])
 def test_hand_written_rules_hand_where_the_controller_does_and_move_toward_its_letter(name):
     from benchmarks import postman_rules
