@@ -17,7 +17,8 @@ trained with it (its file says so) and every action legal where not, and counts 
   Such an episode's return is ``20 L`` minus its steps minus 9 per failed action, so where it wastes
   no action the gap is the extra length of its route alone.
 
-Beside policy files it runs ``--controllers`` (``envs.postman.CONTROLLERS``: letter-order, nearest-letter)
+Beside policy files it runs ``--controllers`` (``envs.postman.CONTROLLERS``: letter-order,
+letter-order-detour, nearest-letter)
 on each Postman env: the hand-written references a rule policy can be set against (deterministic, so
 their sampled run is the greedy one; they never try an illegal action, so no mask is needed).
 

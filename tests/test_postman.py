@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from postman_cases import reference_choice
 
 import envs
 from envs import postman
@@ -339,35 +340,14 @@ def test_fixed_layout_optimum_matches_an_independent_search():
         assert abs(postman.optimal_return(params, jax.random.key(0)) - expected) < 1e-4
 
 
-def _reference_controller(obs, num_letters, nearest):
-    """Pure-Python reading of ``envs.postman``'s controllers on one observation (a list):
-    ``nearest`` False (letter-order), True (nearest-letter) or "detour" (letter-order-detour)."""
-    letters = [obs[2 + 5 * i: 7 + 5 * i] for i in range(num_letters)]
-    targets = [(status, (pr, pc) if status == 0 else (dr, dc)) for status, pr, pc, dr, dc in letters]
-    if any(s == 1 and t == (0, 0) for s, t in targets):
-        return DROPOFF
-    if any(s == 0 and t == (0, 0) for s, t in targets):
-        return PICKUP
-    open_ = [i for i, (s, t) in enumerate(targets) if s != 2 and t != (0, 0)]
-    chosen = open_[0]
-    if nearest is True:
-        chosen = min(open_, key=lambda i: (abs(targets[i][1][0]) + abs(targets[i][1][1]), i))
-    elif nearest == "detour":
-        rings = [(max(abs(targets[i][1][0]), abs(targets[i][1][1])), i) for i in open_]
-        ring, first = min(rings)
-        chosen = first if ring <= postman.DETOUR_RADIUS else open_[0]
-    dr, dc = targets[chosen][1]
-    return SOUTH if dr > 0 else NORTH if dr < 0 else EAST if dc > 0 else WEST
-
-
 def test_controllers_match_a_pure_python_reference_on_random_states():
     params = postman.EnvParams()
     states = _random_states(jax.random.key(5), 256, params)
     unfinished = ~np.all(np.asarray(states.status) == postman.DELIVERED, axis=1)
     obs = np.asarray(jax.vmap(ENV.get_obs)(states))[unfinished]
-    for name, nearest in (("letter-order", False), ("nearest-letter", True), ("letter-order-detour", "detour")):
+    for name in postman.CONTROLLERS:
         actions = np.asarray(postman.CONTROLLERS[name](jnp.asarray(obs), params.num_letters))
-        expected = [_reference_controller(o.tolist(), params.num_letters, nearest) for o in obs]
+        expected = [reference_choice(o.tolist(), name)[0] for o in obs]
         assert actions.tolist() == expected, name
         assert set(expected) == set(range(6))   # the states exercise every branch
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from postman_cases import reference_choice
 
 from envs import postman
 
@@ -32,25 +33,6 @@ def _visited_states(params, num=128, steps=24):
     return obs[unfinished], masks[unfinished]
 
 
-def _chosen_letter(o, rings):
-    """The letter the controller heads for (pure Python): the first open letter within ring 1,
-    ..., ring ``rings`` (Chebyshev), else the first open one. -> (index, offset) or None when a
-    letter is handed here."""
-    offsets = []
-    for i in range(postman.num_letters_of(len(o))):
-        status = o[2 + 5 * i]
-        offset = (o[3 + 5 * i], o[4 + 5 * i]) if status == 0 else (o[5 + 5 * i], o[6 + 5 * i])
-        if status != 2 and offset == (0, 0):
-            return None
-        offsets.append(offset if status != 2 else None)
-    open_ = [i for i, off in enumerate(offsets) if off is not None]
-    for ring in range(1, rings + 1):
-        near = [i for i in open_ if max(abs(offsets[i][0]), abs(offsets[i][1])) <= ring]
-        if near:
-            return near[0], offsets[near[0]]
-    return open_[0], offsets[open_[0]]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["letter-order", "letter-order-detour"])
 def test_hand_written_rules_hand_where_the_controller_does_and_move_toward_its_letter(name):
@@ -64,11 +46,10 @@ def test_hand_written_rules_hand_where_the_controller_does_and_move_toward_its_l
     theirs = np.asarray(postman.CONTROLLERS[name](jnp.asarray(obs), params.num_letters))
     single_axis = 0
     for o, a, c in zip(obs.tolist(), ours, theirs):
-        chosen = _chosen_letter(o, postman_rules.HAND_WRITTEN[name])
-        if chosen is None:   # a letter is handed here: dropoff before pickup, as the controller
+        _, offset = reference_choice(o, name)
+        if offset is None:   # a letter is handed here: dropoff before pickup, as the controller
             assert a == c
             continue
-        _, offset = chosen
         assert a in MOVE
         axis, sign = MOVE[a]
         assert offset[axis] * sign > 0   # one step shorter to the controller's letter's next cell
