@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from nsac_jax.cli import main
@@ -116,3 +117,32 @@ def test_replay_learners_checkpoint_and_resume_bit_identically(algo, tmp_path):
     (copy / "curves.csv").unlink()
     assert main(["train", "--resume", str(copy)]) == 0
     assert (copy / "curves.csv").read_bytes() == (full / "curves.csv").read_bytes()
+
+
+@pytest.mark.slow  # several compilations, one per buffer stage: the group .ci/run runs with -m slow
+def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_grow(tmp_path):
+    """SYMPOL's dynamic buffer runs one compiled phase per rollout length; a run resumed from a
+    checkpoint in the first phase goes through the later, longer-rollout phases (whose growing
+    batch and plateau schedule read the restored update and env-step counters) exactly as the
+    uninterrupted run."""
+    config = tmp_path / "sympol.toml"
+    config.write_text("depth = 2\nbuffer_stages = 3\nminibatch_size = 32\nnum_epochs = 1\neval_every = 512\n"
+                      "plateau_episodes = 2\n")
+    args = ["--algo", "sympol", "--env", "CartPole-v1", "--seeds", "2", "--total-steps", "6144", "--num-envs", "2",
+            "--rollout-steps", "32", "--eval-episodes", "2", "--checkpoint-every", "28", "--config", str(config)]
+    full = tmp_path / "full"
+    assert main(["train", *args, "--out", str(full)]) == 0
+    checkpoints = sorted((full / "checkpoints").glob("ckpt_*.json"), key=lambda p: json.loads(p.read_text())["update"])
+    # 32 updates of 64 env steps fill the first of three equal shares, then 16 of 128 and 8 of 256
+    assert [json.loads(p.read_text())["update"] for p in checkpoints] == [28, 56]
+    copy = tmp_path / "copy"
+    shutil.copytree(full, copy)
+    (copy / "checkpoints" / checkpoints[1].name).unlink()  # resume from update 28, in the first phase
+    (copy / "checkpoints" / checkpoints[1].with_suffix(".msgpack").name).unlink()
+    for p in copy.glob("policy_seed*.json"):
+        p.unlink()
+    (copy / "curves.csv").unlink()
+    assert main(["train", "--resume", str(copy)]) == 0
+    assert files_of(copy) == files_of(full)
+    steps = [int(r.split(",")[2]) for r in (full / "curves.csv").read_text().splitlines()[1:] if r.startswith("0,")]
+    assert sorted(set(np.diff([0, *steps]))) == [64, 128, 256]  # the run went through all three phases
