@@ -1,6 +1,8 @@
 """Action masks: the masked rule policy and actor loss, the rollout's masks across auto-resets,
 the masked baselines' bootstrap, and refusal on envs without masks."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,6 +109,32 @@ def test_masked_nsac_trains_on_postman_and_is_refused_on_an_env_without_masks():
         NSACConfig(env="Postman-v0", action_mask=1)
 
 
+@pytest.mark.slow  # two trainers' compilations, ~20 s: the group .ci/run runs with -m slow
+def test_nsac_rollout_samples_only_legal_actions_when_masked():
+    """The trainer hands its rollout's sampler each state's mask: a rule "always" of weight 50 on
+    pickup (illegal wherever no letter waits) is drawn only where legal with masks, and at every
+    step without them."""
+    pickup = envs.spec("Postman-v0").action_names.index("pickup")
+    picked = {}
+    for masked in (True, False):
+        trainer = nsac.make_trainer(NSACConfig(env="Postman-v0", action_mask=masked, num_envs=8, rollout_steps=64,
+                                               num_rules=3))
+        state = trainer.init(jax.random.key(0))
+        always = state.ensemble.replace(rule_mask=state.ensemble.rule_mask.at[pickup, 0].set(True),
+                                        cond_mask=state.ensemble.cond_mask.at[pickup, 0].set(False),
+                                        weights=state.ensemble.weights.at[pickup, 0].set(50.0))
+        state = state.replace(ensemble=always)
+        _, traj, _, _ = jax.jit(trainer.rollout)(jax.random.key(1), state)
+        actions, mask = np.asarray(traj.action), np.asarray(traj.mask)
+        picked[masked] = actions == pickup
+        if masked:
+            assert not mask[..., pickup].all()  # pickup was illegal somewhere
+            assert np.take_along_axis(mask, actions[..., None], -1).all()
+        else:
+            assert mask.all()  # the unmasked learner's rollout sees every action legal
+    assert 0 < picked[True].mean() < 1 and picked[False].all()
+
+
 def test_masked_dqn_and_qtable_targets_ignore_illegal_actions():
     trainer = dqn.make_trainer(dqn.DQNConfig(env="Postman-v0", action_mask=True))
     next_q = jnp.array([[5.0, 1.0, 9.0, 0.0, 2.0, 3.0], [5.0, 1.0, 9.0, 0.0, 2.0, 3.0]])
@@ -159,6 +187,61 @@ def test_masked_policy_records_masks_refuses_to_run_unmasked_and_explains_illega
     assert module["logits"](list(obs), no_pickup)[4] == -np.inf and module["act"](list(obs), allow_unmasked=True) == 4
     with pytest.raises(ValueError, match="^mask"):
         module["act"](list(obs))
+
+
+def test_cli_explain_of_a_masked_policy_takes_the_mask_or_the_unmasked_flag(tmp_path, capsys):
+    from nsac_jax.cli.main import main
+
+    path = tmp_path / "p.json"
+    _postman_policy(True).save(path)
+    state = ",".join(["0"] * 17)
+    capsys.readouterr()
+    assert main(["explain", "--policy", str(path), "--state", state, "--mask", "1,1,1,1,0,1", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["action"] == 0 and info["not_legal"] == ["pickup"]
+    assert main(["explain", "--policy", str(path), "--state", state, "--allow-unmasked", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["action"] == 4
+    assert main(["explain", "--policy", str(path), "--state", state]) == 2  # a masked policy needs a mask
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("nsac explain: mask: this policy was trained with action masks")
+    for bad in ("1,1,1,1,0", "1,1,1,1,0,2", "0,0,0,0,0,0"):
+        assert main(["explain", "--policy", str(path), "--state", state, "--mask", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("--mask: expected 6 comma-separated 0/1 values"), err
+
+
+def test_a_masked_policy_is_refused_on_an_env_without_masks():
+    from nsac_jax.core.rule_text import Rule
+    from nsac_jax.policies.policy import RulePolicy
+    from nsac_jax.running.runner import checked_spec
+    from nsac_jax.util.errors import UsageError
+
+    spec = envs.spec("CartPole-v1")
+    actions = [[Rule(1.0, ())], []]
+    assert checked_spec(RulePolicy(spec.id, spec.feature_names, spec.action_names, actions), "CartPole-v1") == spec
+    with pytest.raises(UsageError, match="^--env: the policy was trained with action masks and 'CartPole-v1' has none"):
+        checked_spec(RulePolicy(spec.id, spec.feature_names, spec.action_names, actions, True), "CartPole-v1")
+
+
+def test_masked_qtable_file_records_the_mask_and_refuses_to_act_without_one(tmp_path):
+    trainer = qtable.make_trainer(qtable.QTableConfig(env="Postman-Fixed-v0", action_mask=True, total_steps=256))
+    state = trainer.init(jax.random.key(0))
+    obs = np.asarray(state.runner.obs[:1])
+    doc = trainer.policy_json(state)
+    assert doc["action_mask"] is True
+    row = int(qtable.state_index(doc["encoding"], obs, xp=np)[0])
+    doc["rows"] = {str(row): [1.0, 2.0, 3.0, 4.0, 9.0, 0.0]}   # pickup (4) best
+    path = tmp_path / "q.json"
+    path.write_text(json.dumps(doc))
+    policy = qtable.QTablePolicy.load(path)
+    with pytest.raises(ValueError, match="^mask: this Q-table was trained with action masks"):
+        policy.act(obs)
+    assert policy.act(obs, allow_unmasked=True)[0] == 4
+    assert policy.act(obs, [[True] * 4 + [False, True]])[0] == 3   # the best legal one
+    unmasked = {k: v for k, v in doc.items() if k != "action_mask"}
+    assert qtable.QTablePolicy.from_dict(unmasked).act(obs)[0] == 4
+    with pytest.raises(ValueError, match="^policy: action_mask: expected true or false"):
+        qtable.QTablePolicy.from_dict({**doc, "action_mask": 1})
 
 
 def test_cli_action_mask_flag_is_refused_in_one_line_on_an_env_without_masks(capsys):
