@@ -8,7 +8,9 @@ For each policy: one greedy simulated year in ``--env`` (seed 0), the week from 
 week from 8 July plotted (``nsac_jax.policies.plots.hvac_week_plot``) into
 ``OUT/<policy stem>_winter.png`` and ``_summer.png``; ``OUT/figure3.json`` records each policy's
 yearly return, its canonical complexity (``RulePolicy.complexity()``) and its rules as
-``nsac rules`` prints them. Rerunning skips policies already recorded (resumable). No target:
+``nsac rules`` prints them. Rerunning skips policies already recorded (resumable). Two policies
+(of any env, this run's or recorded) whose files share a stem would write the same plots: that,
+an unknown env or an unreadable policy is refused before anything runs (exit status 2). No target:
 the figure is for reading the policies.
 """
 
@@ -57,13 +59,23 @@ def main() -> None:
     parser.add_argument("--policies", nargs="+", type=Path, required=True)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/hvac_figure3")
     args = parser.parse_args()
+    if not envs.is_known(args.env):
+        parser.error(f"--env: {envs.unknown_message(args.env)}")
     record_path = args.out / "figure3.json"
     record = json.loads(record_path.read_text()) if record_path.exists() else {}
+    plotted = {Path(key.split(":", 1)[1]).stem: key for key in record}   # each plot file's policy
+    todo = {}
     for path in args.policies:
         key = f"{args.env}:{path}"
-        if key in record:
-            continue
-        policy = RulePolicy.load(path)
+        if plotted.setdefault(path.stem, key) != key:
+            parser.error(f"--policies: {key} and {plotted[path.stem]} would both be plotted as "
+                         f"{args.out / path.stem}_winter.png; give one a file name of its own")
+        if key not in record:
+            try:
+                todo[key] = (path, RulePolicy.load(path))
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                parser.error(f"--policies: {path}: {e}")
+    for key, (path, policy) in todo.items():
         obs, rewards = greedy_year(policy, args.env)
         for season, start in (("winter", 7 * 96), ("summer", 188 * 96)):   # 8 January, 8 July
             plots.hvac_week_plot(policy, obs[start:start + WEEK], args.out / f"{path.stem}_{season}.png",
