@@ -55,6 +55,7 @@ def kl_to_start(anchor_kl, updates=10):
     return out
 
 
+@pytest.mark.slow  # a training run, 48 s in a suite run beside two benchmarks: the group .ci/run runs with -m slow
 def test_every_update_stays_within_anchor_kl_of_the_start_policy():
     anchor_kl = 0.005
     bounded = kl_to_start(anchor_kl)

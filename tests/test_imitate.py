@@ -45,6 +45,7 @@ def test_rule_based_controller_is_the_seasonal_setpoints():
     assert np.asarray(hvac.rule_based_controller(jnp.asarray(obs), names)).tolist() == expected
 
 
+@pytest.mark.slow  # a whole imitation fit, 39 s in a suite run beside two benchmarks: the group .ci/run runs with -m slow
 def test_imitate_reproduces_a_seasonal_rule_controller_exactly(tmp_path):
     """Fitted on a year of the controller's own states, with the rules on the calendar features
     (the controller reads the month), the imitation's greedy action is the controller's on every

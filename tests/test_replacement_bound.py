@@ -57,6 +57,7 @@ def metrics_of(max_kl, updates=10, refit=False):
     return jax.tree.map(np.asarray, jax.jit(make_train(config))(jax.random.key(3)).metrics)
 
 
+@pytest.mark.slow  # a training run, 37 s in a suite run beside two benchmarks: the group .ci/run runs with -m slow
 def test_every_kept_replacement_is_within_the_bound():
     free = metrics_of(0.0)
     kl_of_kept = free["kl"][free["replacement_accepted"]]

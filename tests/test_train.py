@@ -198,6 +198,7 @@ def test_every_per_env_default_names_a_field_that_takes_it():
                 assert key in defaults and defaults[key] is None, (algo.name, key)
 
 
+@pytest.mark.slow  # two training runs, 40 s in a suite run beside two benchmarks: the group .ci/run runs with -m slow
 def test_greedy_eval_every_records_greedy_returns_and_leaves_training_as_it_was(tiny):
     """``greedy_eval_every``: the updates that cross a multiple of that many env steps record the
     mean return of greedy episodes, the others NaN, and the run is the same as without them."""
