@@ -243,9 +243,11 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict, real_en
               "nodes (parameters: one per threshold plus one per leaf, the same number); [params]: NSAC's parameters.",
               "NSAC rank: its place among the learners of the row (1 = best).",
               "— in the SYMPOL and D-SDT columns: not run. A 10-seed tree cell took 752-1,062 s at CartPole's 500k "
-              "and 1,693-3,088 s at Acrobot's 1M (each rollout-buffer stage compiles a program of its own); "
-              "MountainCar, which the authors tuned, would take about as long as Acrobot, and their settings "
-              "leave Blackjack, the 2M Postman rows and the 20-year HVAC rows untuned, hours per cell each."]
+              "and 1,140-3,644 s at the 1M rows (each rollout-buffer stage compiles a program of its own; "
+              "times beside other runs); the authors tuned neither learner for the 2M Postman rows or the "
+              "20-year HVAC rows, which would take hours per cell each. On Blackjack, also untuned (their "
+              "argument defaults), SYMPOL ends as one leaf, \"stick\", on every seed and D-SDT's discretisation as "
+              "one leaf, \"hit\", on nine of ten (the tenth splits once on the dealer's card)."]
     lines += list(real_energyplus)
     lines += ["", "## Wall time per cell (s: compile + train + evaluation, all seeds together)", "",
               "| env | " + " | ".join(ALGO_NAMES[a] for a in algos) + " |", "|---" * (len(algos) + 1) + "|"]
