@@ -120,7 +120,7 @@ def test_replay_learners_checkpoint_and_resume_bit_identically(algo, tmp_path):
 
 
 @pytest.mark.slow  # several compilations, one per buffer stage: the group .ci/run runs with -m slow
-def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_grow(tmp_path):
+def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_grow(tmp_path, capsys):
     """SYMPOL's dynamic buffer runs one compiled phase per rollout length; a run resumed from a
     checkpoint in the first phase goes through the later, longer-rollout phases (whose growing
     batch and plateau schedule read the restored update and env-step counters) exactly as the
@@ -142,7 +142,9 @@ def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_gr
     for p in copy.glob("policy_seed*.json"):
         p.unlink()
     (copy / "curves.csv").unlink()
+    capsys.readouterr()
     assert main(["train", "--resume", str(copy)]) == 0
+    assert "resumed from checkpoint at update 28" in capsys.readouterr().err  # not a run from scratch
     assert files_of(copy) == files_of(full)
     steps = [int(r.split(",")[2]) for r in (full / "curves.csv").read_text().splitlines()[1:] if r.startswith("0,")]
     assert sorted(set(np.diff([0, *steps]))) == [64, 128, 256]  # the run went through all three phases

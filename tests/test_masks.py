@@ -112,10 +112,10 @@ def test_masked_nsac_trains_on_postman_and_is_refused_on_an_env_without_masks():
 @pytest.mark.slow  # two trainers' compilations, ~20 s: the group .ci/run runs with -m slow
 def test_nsac_rollout_samples_only_legal_actions_when_masked():
     """The trainer hands its rollout's sampler each state's mask: a rule "always" of weight 50 on
-    pickup (illegal wherever no letter waits) is drawn only where legal with masks, and at every
-    step without them."""
+    pickup (illegal wherever no letter waits) is drawn exactly where it is legal with masks, and
+    at every step without them, illegal states included."""
     pickup = envs.spec("Postman-v0").action_names.index("pickup")
-    picked = {}
+    trajs = {}
     for masked in (True, False):
         trainer = nsac.make_trainer(NSACConfig(env="Postman-v0", action_mask=masked, num_envs=8, rollout_steps=64,
                                                num_rules=3))
@@ -123,16 +123,16 @@ def test_nsac_rollout_samples_only_legal_actions_when_masked():
         always = state.ensemble.replace(rule_mask=state.ensemble.rule_mask.at[pickup, 0].set(True),
                                         cond_mask=state.ensemble.cond_mask.at[pickup, 0].set(False),
                                         weights=state.ensemble.weights.at[pickup, 0].set(50.0))
-        state = state.replace(ensemble=always)
-        _, traj, _, _ = jax.jit(trainer.rollout)(jax.random.key(1), state)
-        actions, mask = np.asarray(traj.action), np.asarray(traj.mask)
-        picked[masked] = actions == pickup
-        if masked:
-            assert not mask[..., pickup].all()  # pickup was illegal somewhere
-            assert np.take_along_axis(mask, actions[..., None], -1).all()
-        else:
-            assert mask.all()  # the unmasked learner's rollout sees every action legal
-    assert 0 < picked[True].mean() < 1 and picked[False].all()
+        trajs[masked] = jax.tree.map(np.asarray, jax.jit(trainer.rollout)(jax.random.key(1), state.replace(
+            ensemble=always))[1])
+    masked, unmasked = trajs[True], trajs[False]
+    legal_pickup = masked.mask[..., pickup]
+    assert legal_pickup.any() and not legal_pickup.all()
+    np.testing.assert_array_equal(masked.action == pickup, legal_pickup)  # where legal (p > 1 - 1e-20), never else
+    assert np.take_along_axis(masked.mask, masked.action[..., None], -1).all()
+    # the same reset states, where pickup is illegal at the first step of some envs, yet drawn in all
+    np.testing.assert_array_equal(unmasked.obs[0], masked.obs[0])
+    assert not legal_pickup[0].all() and (unmasked.action == pickup).all()
 
 
 def test_masked_dqn_and_qtable_targets_ignore_illegal_actions():
