@@ -242,12 +242,10 @@ def markdown(store: Store, env_ids, algos, quick: bool, short_ids: dict, real_en
               "[nodes]: SYMPOL's and D-SDT's trees, internal + leaf nodes after removing unreachable and redundant "
               "nodes (parameters: one per threshold plus one per leaf, the same number); [params]: NSAC's parameters.",
               "NSAC rank: its place among the learners of the row (1 = best).",
-              "— in the SYMPOL and D-SDT columns: not run. A 10-seed tree cell took 752-1,062 s at CartPole's 500k "
-              "and 1,140-3,644 s at the 1M rows (each rollout-buffer stage compiles a program of its own; "
-              "times beside other runs); the authors tuned neither learner for the 2M Postman rows or the "
-              "20-year HVAC rows, which would take hours per cell each. On Blackjack, also untuned (their "
-              "argument defaults), SYMPOL ends as one leaf, \"stick\", on every seed and D-SDT's discretisation as "
-              "one leaf, \"hit\", on nine of ten (the tenth splits once on the dealer's card)."]
+              "— in the SYMPOL and D-SDT columns: not run (the wall-time table below has the times of the tree "
+              "cells that were). The authors tuned neither learner for Blackjack, the 2M Postman rows or the "
+              "20-year HVAC rows (Blackjack's cells run their argument defaults; README, \"Tree policies\", "
+              "says what they learn there)."]
     lines += list(real_energyplus)
     lines += ["", "## Wall time per cell (s: compile + train + evaluation, all seeds together)", "",
               "| env | " + " | ".join(ALGO_NAMES[a] for a in algos) + " |", "|---" * (len(algos) + 1) + "|"]
