@@ -20,6 +20,20 @@ def files_of(folder):
     return {p.name: p.read_bytes() for p in folder.iterdir() if p.name.startswith("policy_seed") or p.name == "curves.csv"}
 
 
+def resumable_copy(run, tmp_path, keep: int):
+    """A copy of the finished ``run`` folder with only its ``keep`` oldest checkpoints and without
+    its policy files and curves, which a resume must write again. -> the copy's path."""
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    manifests = sorted((copy / "checkpoints").glob("ckpt_*.json"), key=lambda p: json.loads(p.read_text())["update"])
+    for manifest in manifests[keep:]:
+        manifest.with_suffix(".msgpack").unlink()
+        manifest.unlink()
+    for p in [*copy.glob("policy_seed*.json"), copy / "curves.csv"]:
+        p.unlink()
+    return copy
+
+
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("full") / "run"
@@ -28,15 +42,8 @@ def full_run(tmp_path_factory):
 
 
 def test_resume_from_older_checkpoint_is_bit_identical(full_run, tmp_path):
-    copy = tmp_path / "copy"
-    shutil.copytree(full_run, copy)
-    checkpoints = sorted((copy / "checkpoints").glob("ckpt_*.json"))
-    assert len(checkpoints) == 2
-    newest = checkpoints[-1]
-    newest.with_suffix(".msgpack").unlink()
-    newest.unlink()
-    for p in copy.glob("policy_seed*.json"):
-        p.unlink()
+    assert len(list((full_run / "checkpoints").glob("ckpt_*.json"))) == 2
+    copy = resumable_copy(full_run, tmp_path, keep=1)
     assert main(["train", "--resume", str(copy)]) == 0
     assert files_of(copy) == files_of(full_run)
 
@@ -106,15 +113,8 @@ def test_replay_learners_checkpoint_and_resume_bit_identically(algo, tmp_path):
             "--eval-episodes", "2", "--checkpoint-every", "4"]
     full = tmp_path / "full"
     assert main(["train", *args, "--out", str(full)]) == 0
-    copy = tmp_path / "copy"
-    shutil.copytree(full, copy)
-    checkpoints = sorted((copy / "checkpoints").glob("ckpt_*.json"))
-    assert len(checkpoints) == 2
-    checkpoints[-1].with_suffix(".msgpack").unlink()
-    checkpoints[-1].unlink()
-    for p in copy.glob("policy_seed*.json"):
-        p.unlink()
-    (copy / "curves.csv").unlink()
+    assert len(list((full / "checkpoints").glob("ckpt_*.json"))) == 2
+    copy = resumable_copy(full, tmp_path, keep=1)
     assert main(["train", "--resume", str(copy)]) == 0
     assert (copy / "curves.csv").read_bytes() == (full / "curves.csv").read_bytes()
 
@@ -135,13 +135,7 @@ def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_gr
     checkpoints = sorted((full / "checkpoints").glob("ckpt_*.json"), key=lambda p: json.loads(p.read_text())["update"])
     # 32 updates of 64 env steps fill the first of three equal shares, then 16 of 128 and 8 of 256
     assert [json.loads(p.read_text())["update"] for p in checkpoints] == [28, 56]
-    copy = tmp_path / "copy"
-    shutil.copytree(full, copy)
-    (copy / "checkpoints" / checkpoints[1].name).unlink()  # resume from update 28, in the first phase
-    (copy / "checkpoints" / checkpoints[1].with_suffix(".msgpack").name).unlink()
-    for p in copy.glob("policy_seed*.json"):
-        p.unlink()
-    (copy / "curves.csv").unlink()
+    copy = resumable_copy(full, tmp_path, keep=1)  # resume from update 28, in the first phase
     capsys.readouterr()
     assert main(["train", "--resume", str(copy)]) == 0
     assert "resumed from checkpoint at update 28" in capsys.readouterr().err  # not a run from scratch
