@@ -13,7 +13,7 @@ after a compiling one:
 | --- | --- |
 | rollout | ``Trainer.rollout``: S steps of E envs with the rule policy (sampling, log-probs, env steps) |
 | critic | ``Trainer.critic_update``: values, advantages and the critic's Adam epochs |
-| thresholds | ``Trainer.actor_batch``: the boosting batch, mostly per-feature quantile thresholds and the candidates' extents |
+| thresholds | ``Trainer.search_batch(Trainer.actor_batch(...))``: the boosting batch, mostly per-feature quantile thresholds and the candidates' extents |
 | gradient | ``boosting.score_gradient``: per-sample gradient of the policy loss w.r.t. the scores |
 | search | ``boosting.search_rules``: the OGB search of one rule per action (basis, projection, conjunctions) |
 | refit | ``boosting.refit_weights``: one fully corrective Newton refit |
@@ -71,7 +71,7 @@ def stage_functions(trainer):
         key_r, key_c = jax.random.split(state.key)
         runner, traj, _, state = trainer.rollout(key_r, state)
         adv, state, _ = trainer.critic_update(key_c, state, traj)
-        return state.replace(runner=runner), traj, adv, trainer.actor_batch(traj, adv)
+        return state.replace(runner=runner), traj, adv, trainer.search_batch(trainer.actor_batch(traj, adv))
 
     def loss(state):
         return trainer.actor_loss(state)
@@ -79,7 +79,7 @@ def stage_functions(trainer):
     return prepare, {
         "rollout": lambda s, traj, adv, batch: trainer.rollout(s.key, s),
         "critic": lambda s, traj, adv, batch: trainer.critic_update(s.key, s, traj),
-        "thresholds": lambda s, traj, adv, batch: trainer.actor_batch(traj, adv),
+        "thresholds": lambda s, traj, adv, batch: trainer.search_batch(trainer.actor_batch(traj, adv)),
         "gradient": lambda s, traj, adv, batch: boosting.score_gradient(s.ensemble, batch, loss(s), cfg.shared),
         "search": lambda s, traj, adv, batch: boosting.search_rules(
             s.ensemble, batch, boosting.score_gradient(s.ensemble, batch, loss(s), cfg.shared), cfg),

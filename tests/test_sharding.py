@@ -40,8 +40,9 @@ SHARDED_SCRIPT = textwrap.dedent("""
         plan = sharding.plan_seeds(n, d, num_envs=tr.config.num_envs)
         keys = plan.put(seed_keys(0, n))
         state = plan.compile(tr.init, keys)(keys)
-        run = plan.compile(lambda s: tr.run(s, 4), state)
-        out = plan.gather(run(state))
+        # the chunk's first update unbatched (put_shared), as the runner gives it: search_every's branch
+        run = plan.compile(lambda s, first: tr.run(s, 4, None, first), state, plan.put_shared(np.int32(0)), shared=1)
+        out = plan.gather(run(state, plan.put_shared(np.int32(0))))
         reduces[n] = "all-reduce" in run.as_text()
         return plan, [plain(x) for x in jax.tree.leaves(out)]
     p5, five = sharded(5, 4)     # 5 seeds on 4 devices: padded to 8, 2 per device
@@ -50,7 +51,7 @@ SHARDED_SCRIPT = textwrap.dedent("""
     p2, two_env2 = sharded(2, 4)   # 2 seeds x 2 devices each
     keys = seed_keys(0, 2)       # unsharded, one device, 2 seeds
     state = jax.jit(jax.vmap(tr.init))(keys)
-    one = [plain(x) for x in jax.tree.leaves(jax.jit(jax.vmap(lambda s: tr.run(s, 4)))(state))]
+    one = [plain(x) for x in jax.tree.leaves(jax.jit(jax.vmap(lambda s: tr.run(s, 4, None, 0)))(state))]
     same = all(np.array_equal(a[:4], b, equal_nan=True) for a, b in zip(five, four))
     def maxdiff(xs, ys, k=2):  # over the first k seeds
         return max(float(np.nanmax(np.abs(a[:k].astype(np.float64) - b[:k].astype(np.float64)))) for a, b in zip(xs, ys))
@@ -71,7 +72,9 @@ SHARDED_SCRIPT = textwrap.dedent("""
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_sharded_runs_match_per_seed_and_pad_nondivisible_counts(tiny):
-    proc = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, json.dumps(tiny(4))], cwd=ROOT, env=_env(4),
+    # 2 rules and search_every 2: updates 2 and 3 of the 4 take both branches of the search's lax.cond
+    config = tiny(4, num_rules=2, search_every=2)
+    proc = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, json.dumps(config)], cwd=ROOT, env=_env(4),
                           capture_output=True, text=True, timeout=220)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])

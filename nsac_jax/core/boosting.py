@@ -187,6 +187,19 @@ class StepInfo:
     outputs: jax.Array
 
 
+def refit_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig,
+               outputs: jax.Array | None = None) -> tuple[RuleEnsemble, StepInfo]:
+    """The boosting step without a rule search: the rules kept, every used weight refit (what a
+    full ensemble's step returns when its replacement is refused). ``outputs`` as in
+    ``refit_weights``. -> (ensemble, StepInfo: nothing accepted, rule scores -inf)."""
+    outputs = outputs_for(ensemble, batch.x, cfg.shared) if outputs is None else outputs
+    refit_ensemble = refit_weights(ensemble, batch, sample_loss, cfg, outputs)
+    _, full = select_slots(ensemble, cfg.shared, cfg.fixed_slots)
+    loss = ensemble_loss(refit_ensemble, batch, sample_loss, cfg.reg, cfg.shared, outputs)
+    scores = jnp.full(ensemble.num_actions, -jnp.inf, batch.x.dtype)
+    return refit_ensemble, StepInfo(loss, full, jnp.zeros((), bool), scores, outputs)
+
+
 def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchConfig,
                replacement_allowed=None, outputs: jax.Array | None = None) -> tuple[RuleEnsemble, StepInfo]:
     """Add (or, once full, replace) one rule per action and refit; see the module docstring.
@@ -213,7 +226,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         grown, grown_outputs, conj = grow(ensemble, outputs)
         return grown, StepInfo(ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs), full,
                                jnp.ones((), bool), conj.score, grown_outputs)
-    previous = refit_weights(ensemble, batch, sample_loss, cfg, outputs)
+    previous, kept = refit_step(ensemble, batch, sample_loss, cfg, outputs)
     unused = ogb.Conjunction(
         ensemble.features[actions, slots], ensemble.thresholds[actions, slots],
         ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
@@ -224,7 +237,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     # The reduced ensemble starts from the previous ensemble's refit weights, which are closer to its optimum.
     reduced = refit_weights(reduced, batch, sample_loss, cfg, reduced_outputs)
     grown, grown_outputs, conj = grow(reduced, reduced_outputs)
-    previous_loss = ensemble_loss(previous, batch, sample_loss, cfg.reg, cfg.shared, outputs)
+    previous_loss = kept.loss
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs)
     replacing = jnp.any(full)
     allowed = cfg.replacement | ~replacing

@@ -46,6 +46,10 @@ class NSACConfig(ConfigBase):
     ``search`` "greedy" or "beam" (``beam_width``), ``newton_steps`` damped Newton steps on the
     actor loss with L2 penalty ``actor_reg`` and KL penalty ``kl_coef`` to the rollout policy (the
     trust region), entropy bonus ``entropy_coef``, ``replacement`` of the weakest rule once full;
+    ``search_every`` > 1: once the ensembles are full (after the first updates, one rule per action
+    each), a rule is searched (a replacement tried) on every ``search_every``-th update only, and
+    the updates between refit the weights alone (backtracked into ``max_kl`` with ``max_kl_refit``),
+    which skips the search, its thresholds and two of its three refits there;
     ``actor_exclude`` names observation features the rules may not test (the critic still sees them).
     ``intercept``: slot 0 of every action holds the rule "always" from the start and is never
     replaced, so every action has a bias (one of its ``num_rules``); without it a state no rule
@@ -137,6 +141,7 @@ class NSACConfig(ConfigBase):
     kl_coef: float = 5.0
     entropy_coef: float | None = None
     replacement: bool = True
+    search_every: int = omit_at_default(1)
     ogb_eps: float = 1e-4
     warm_start_steps: int = 0
     warm_start_lr: float = 7e-4
@@ -188,6 +193,7 @@ class NSACConfig(ConfigBase):
         check_int("warm_start_steps", self.warm_start_steps, 0)
         check_int("critic_warmup_steps", self.critic_warmup_steps, 0)
         check_int("greedy_eval_every", self.greedy_eval_every, 0)
+        check_int("search_every", self.search_every, 1, 10_000)
         check_int("greedy_eval_episodes", self.greedy_eval_episodes, 1, 10_000)
         if self.num_rules > 256:
             raise ValueError(f"num_rules: expected an integer in [1, 256], got {self.num_rules}")

@@ -11,7 +11,9 @@ The KL penalty to the rollout policy is the trust region that keeps the refit st
 With ``step_validation`` a step is kept only where it gains on data it was not fitted to
 (:func:`validated_step`); with ``trust_states`` the KL bounds also hold on a reservoir of the
 states seen so far (:mod:`nsac_jax.learning.reservoir`); with ``anchor_kl`` every step stays
-within that KL of the policy the actor started from (:class:`KLBound`).
+within that KL of the policy the actor started from (:class:`KLBound`); with ``search_every``
+> 1 a rule is searched on every N-th update once the ensembles are full, the refit alone between
+(``Trainer.search_due``, a ``lax.cond`` on the unbatched update index ``run`` passes).
 """
 
 from __future__ import annotations
@@ -366,8 +368,8 @@ class Trainer(Learner):
     def actor_batch(self, traj, adv: jax.Array) -> boosting.Batch:
         """The boosting step's data: the rollout's n = S * E states x [n, d], targets (actions
         [n], advantages [n] (normalised if ``normalize_advantages``), behaviour log-probs [n, A],
-        legal actions [n, A]), uniform weights, per-feature quantile thresholds, and the candidate
-        propositions' extents on x (built once for every search of the update)."""
+        legal actions [n, A]) and uniform weights; no propositions (``search_batch`` adds them
+        where a rule is searched)."""
         c = self.config
         n = adv.size
         adv = adv.reshape(n)
@@ -375,11 +377,18 @@ class Trainer(Learner):
             adv = normalize_advantages(adv)
         x = traj.obs.reshape(n, self.obs_dim)
         mask = self.legal(traj.mask.reshape(n, self.num_actions))
-        props = propositions.restrict(propositions.quantile_thresholds(x, c.num_thresholds), self.rule_features)
         return boosting.Batch(
             x, (traj.action.reshape(n), adv, traj.log_probs.reshape(n, self.num_actions), mask),
-            jnp.full(n, 1.0 / n, jnp.float32), props, ogb.candidate_extents(x, props),
+            jnp.full(n, 1.0 / n, jnp.float32), None,
         )
+
+    def search_batch(self, batch: boosting.Batch) -> boosting.Batch:
+        """``batch`` with what a rule search needs: ``num_thresholds`` per-feature quantile
+        thresholds of its states (the features the rules may test) and the candidate
+        propositions' extents on them ([d * T * 2, n])."""
+        props = propositions.restrict(propositions.quantile_thresholds(batch.x, self.config.num_thresholds),
+                                      self.rule_features)
+        return batch.replace(props=props, candidates=ogb.candidate_extents(batch.x, props))
 
     def actor_loss(self, state: TrainState):
         """The per-sample policy-gradient loss with this update's KL coefficient (adaptive or fixed)."""
@@ -413,27 +422,41 @@ class Trainer(Learner):
                        for a in (from_policy(b, state.anchor) for b in batches)) if c.anchor_kl > 0 else ()
         return rollout, anchor
 
-    def actor_step(self, state: TrainState, batch: boosting.Batch) -> tuple[RuleEnsemble, boosting.StepInfo]:
+    def actor_step(self, state: TrainState, batch: boosting.Batch,
+                   search_due: jax.Array | None = None) -> tuple[RuleEnsemble, boosting.StepInfo]:
         """The actor's boosting step on ``batch``: one rule per action added (or the weakest
         replaced) and every weight refit; a replacement kept only within every KL bound, a refit
-        or growth backtracked into ``anchor_kl`` and, with ``max_kl_refit``, into ``max_kl``."""
+        or growth backtracked into ``anchor_kl`` and, with ``max_kl_refit``, into ``max_kl``.
+        ``search_due`` (bool [], ``search_every`` > 1): where False, no rule is searched and the
+        step is the refit alone, as when a replacement is refused (``lax.cond``: only one branch
+        runs where the flag is not batched, see ``run``); None: always search."""
         c = self.config
         rollout, anchor = self.kl_bounds(state, batch)
         bounds = rollout + anchor
         bounded = (lambda grown: jnp.all(jnp.stack([batch_kl(b, grown) <= limit for b, limit in bounds]))) \
             if bounds else None
-        ensemble, info = boosting.boost_step(state.ensemble, batch, self.actor_loss(state), self.search, bounded)
+        loss = self.actor_loss(state)
+
+        def searched():
+            return boosting.boost_step(state.ensemble, self.search_batch(batch), loss, self.search, bounded)
+
+        if search_due is None:
+            ensemble, info = searched()
+        else:
+            ensemble, info = jax.lax.cond(
+                search_due, searched, lambda: boosting.refit_step(state.ensemble, batch, loss, self.search))
         backtracked_into = (rollout if c.max_kl_refit else ()) + anchor
         if backtracked_into:   # a kept replacement is within every bound already
             replaced = info.accepted & jnp.any(info.full)
             backtracked = backtrack_into_kl(backtracked_into, state.ensemble, ensemble)
             ensemble = ensemble.replace(weights=jnp.where(replaced, ensemble.weights, backtracked))
-            info = info.replace(loss=boosting.ensemble_loss(ensemble, batch, self.actor_loss(state), self.search.reg,
+            info = info.replace(loss=boosting.ensemble_loss(ensemble, batch, loss, self.search.reg,
                                                             self.search.shared, info.outputs))   # the same rules
         return ensemble, info
 
-    def actor_update(self, state: TrainState, traj, adv: jax.Array):
-        """The actor's step on one rollout (traj, adv ``[S, E]``), as ``step_validation`` says:
+    def actor_update(self, state: TrainState, traj, adv: jax.Array, search_due: jax.Array | None = None):
+        """The actor's step on one rollout (traj, adv ``[S, E]``; ``search_due`` as in ``actor_step``), as
+        ``step_validation`` says:
         "off" on the whole batch; "halves" fitted on one half of the envs and validated on the
         other; "next" the last update's proposal validated on this rollout and, unless it is
         taken, a new proposal fitted to it. -> (state with the new ensemble (and proposal),
@@ -442,11 +465,11 @@ class Trainer(Learner):
         c = self.config
         if c.step_validation == "off":
             batch = self.actor_batch(traj, adv)
-            ensemble, info = self.actor_step(state, batch)
+            ensemble, info = self.actor_step(state, batch, search_due)
             return state.replace(ensemble=ensemble), info, batch, {}
         if c.step_validation == "halves":
             fit, batch = self.split_batches(traj, adv, state.update)
-            proposal, info = self.actor_step(state, fit)
+            proposal, info = self.actor_step(state, fit, search_due)
             ensemble, scale, gain = validated_step(batch, state.ensemble, proposal, c.num_envs // 2,
                                                    c.step_validation_z, sum(self.kl_bounds(state, batch), ()))
         else:
@@ -456,21 +479,52 @@ class Trainer(Learner):
             scale, gain = jnp.where(state.has_proposal, scale, 0.0), jnp.where(state.has_proposal, gain, 0.0)
             taken = scale > 0
             ensemble = jax.tree.map(lambda a, b: jnp.where(taken, a, b), checked, state.ensemble)
-            proposal, info = self.actor_step(state, batch)   # discarded when a step was taken: off-policy then
+            proposal, info = self.actor_step(state, batch, search_due)   # discarded when a step is taken: off-policy
             state = state.replace(proposal=proposal, has_proposal=~taken)
         info = info.replace(loss=boosting.ensemble_loss(ensemble, fit, self.actor_loss(state), self.search.reg,
                                                         self.search.shared))
         return state.replace(ensemble=ensemble), info, batch, {"step_scale": scale, "validation_gain": gain}
 
-    def update(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One update: rollout, advantages and critic epochs, one boosting step of the actor (and,
-        with ``greedy_eval_every``, the greedy evaluation when it is due)."""
+    @property
+    def growth_updates(self) -> int:
+        """Updates in which the initial ensemble's free slots fill (one rule per action each, as
+        long as every search finds one): the most free slots of any action (static)."""
+        with jax.ensure_compile_time_eval():
+            used = np.asarray(self.initial_ensemble().rule_mask).sum(axis=-1)
+        return int(self.config.num_rules - used.min())
+
+    def search_due(self, index: jax.Array) -> jax.Array | None:
+        """Whether update ``index`` (counted from 0 after any warm-up) searches a rule: every one of
+        the first ``growth_updates``, then every ``search_every``-th (bool []); None (always) when
+        ``search_every`` is 1."""
+        every = self.config.search_every
+        if every == 1:
+            return None
+        grown = self.growth_updates
+        return (index < grown) | ((index - grown) % every == 0)
+
+    def run(self, state: TrainState, num_updates: int, setting=None, first_update=None):
+        """``num_updates`` updates in one scan; ``first_update`` (see ``Learner.run``) gives each its
+        index unbatched, so that with ``search_every`` > 1 the updates without a search skip it also
+        under ``vmap`` (from the batched ``state.update`` both branches would run)."""
+        if first_update is None or self.config.search_every == 1:
+            return super().run(state, num_updates, setting)
+        indices = first_update + jnp.arange(num_updates, dtype=jnp.int32)
+        return jax.lax.scan(lambda s, index: self.update(s, setting, index), state, indices)
+
+    def update(self, state: TrainState, _=None,
+               index: jax.Array | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One update: rollout, advantages and critic epochs, one boosting step of the actor (with
+        ``search_every`` > 1 on some updates only the refit) and, with ``greedy_eval_every``, the
+        greedy evaluation when it is due. ``index``: this update's index where the caller has it
+        unbatched (``run``); else ``state.update``, the same number."""
         c = self.config
         key, rollout_key, critic_key = jax.random.split(state.key, 3)
         runner, traj, env_reward, state = self.rollout(rollout_key, state)
         adv, state, critic_loss = self.critic_update(critic_key, state, traj)
         old = state.ensemble
-        state, info, batch, validation = self.actor_update(state, traj, adv)
+        search_due = self.search_due(state.update if index is None else index)
+        state, info, batch, validation = self.actor_update(state, traj, adv, search_due)
         ensemble = state.ensemble
         n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble), batch.targets
         metrics = {

@@ -11,8 +11,11 @@ methods are pure and jittable, so seeds are one ``jax.vmap`` away:
 - ``phases() -> tuple[Phase, ...]``: the run as phases of updates of one static shape each (one
   phase of ``config.num_updates`` updates unless the learner's update shape changes during the
   run, as SYMPOL's growing rollout buffer does);
-- ``run(state, num_updates, setting=None) -> (state, metrics [num_updates])``: updates of one
-  phase in one ``lax.scan``;
+- ``run(state, num_updates, setting=None, first_update=None) -> (state, metrics [num_updates])``:
+  updates of one phase in one ``lax.scan``; ``first_update``, where the caller gives it, is the
+  run's index of the first of them (counted over all phases), an int or an int32 scalar that is
+  not batched under the vmap over seeds (every seed is at the same update), so a learner may
+  branch on its schedule with ``lax.cond`` and run only one branch (NSAC's ``search_every``);
 - ``result(state, metrics) -> TrainResult``;
 - ``greedy(state, obs [M, d], mask [M, A] | None) -> actions [M]`` (the arg-max over legal actions);
 - ``sample(state, key, obs [M, d], mask [M, A] | None) -> actions [M]``: the stochastic policy the
@@ -95,9 +98,9 @@ class Learner:
         """One phase of ``config.num_updates`` updates of ``config.steps_per_update`` env steps."""
         return (Phase(self.config.num_updates, self.config.steps_per_update),)
 
-    def run(self, state, num_updates: int, setting=None):
-        """``num_updates`` updates of one phase's ``setting`` in one scan. -> (state, metrics
-        with [num_updates] leaves)."""
+    def run(self, state, num_updates: int, setting=None, first_update=None):
+        """``num_updates`` updates of one phase's ``setting`` in one scan (``first_update``: see the
+        module docstring; unused here). -> (state, metrics with [num_updates] leaves)."""
         return jax.lax.scan(lambda s, _: self.update(s, setting), state, None, length=num_updates)
 
     def result(self, state, metrics) -> TrainResult:
@@ -126,10 +129,11 @@ def train_function(learner: Learner):
     and ``vmap`` over seeds."""
 
     def train(key: jax.Array) -> TrainResult:
-        state, pieces = learner.init(key), []
+        state, pieces, first = learner.init(key), [], 0
         for phase in learner.phases():
-            state, metrics = learner.run(state, phase.updates, phase.setting)
+            state, metrics = learner.run(state, phase.updates, phase.setting, first)
             pieces.append(metrics)
+            first += phase.updates
         metrics = jax.tree.map(lambda *parts: jax.numpy.concatenate(parts), *pieces)
         return learner.result(state, metrics)
 

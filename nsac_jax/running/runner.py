@@ -169,7 +169,8 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
         nonlocal compile_seconds
         t1 = time.perf_counter()
         size = chunk_size(phase.updates)
-        run = plan.compile(lambda s: trainer.run(s, size, phase.setting), state)
+        run = plan.compile(lambda s, first: trainer.run(s, size, phase.setting, first), state,
+                           plan.put_shared(np.int32(done)), shared=1)   # first: the chunk's first update, unbatched
         compile_seconds += time.perf_counter() - t1
         return size, run
 
@@ -206,7 +207,7 @@ def run_training(config, num_seeds: int, base_seed: int, log=print, algo: str = 
                 + (f", each seed's {config.num_envs} envs split over {plan.env_devices}" if plan.env_devices > 1 else ""))
             while done < phase_end:
                 try:
-                    new_state, metrics = run(state)
+                    new_state, metrics = run(state, plan.put_shared(np.int32(done)))
                     metrics = plan.gather(metrics)
                 except Exception as e:  # a host-callback env gave up on its workers: stop cleanly
                     fault = host_env.as_fault(e)

@@ -141,16 +141,30 @@ class SeedPlan:
 
         return jax.tree.map(one, tree)
 
-    def vmapped(self, fn):
+    def vmapped(self, fn, shared: int = 0):
         """``jax.vmap(fn)`` over the seed axis, each device group on its own block (jitted
-        shard_map, manual over "seeds"; "envs" is left to the SPMD partitioner)."""
-        mapped = jax.shard_map(jax.vmap(fn), mesh=self.mesh, in_specs=P(AXIS), out_specs=P(AXIS),
-                               axis_names={AXIS}, check_vma=False)
-        return jax.jit(mapped)
+        shard_map, manual over "seeds"; "envs" is left to the SPMD partitioner). The last
+        ``shared`` arguments are the same for every run (from :meth:`put_shared`): not mapped,
+        so not batched inside ``fn``."""
 
-    def compile(self, fn, *args):
-        """AOT-compiled :meth:`vmapped` ``fn`` for sharded ``args`` (from :meth:`put`)."""
-        return self.vmapped(fn).lower(*args).compile()
+        def blocks(*args):
+            mapped = len(args) - shared
+            return jax.shard_map(jax.vmap(fn, in_axes=(0,) * mapped + (None,) * shared), mesh=self.mesh,
+                                 in_specs=(P(AXIS),) * mapped + (P(),) * shared, out_specs=P(AXIS),
+                                 axis_names={AXIS}, check_vma=False)(*args)
+
+        return jax.jit(blocks)
+
+    def compile(self, fn, *args, shared: int = 0):
+        """AOT-compiled :meth:`vmapped` ``fn`` for sharded ``args`` (from :meth:`put`, the last
+        ``shared`` from :meth:`put_shared`)."""
+        return self.vmapped(fn, shared).lower(*args).compile()
+
+    def put_shared(self, value):
+        """A host value the same for every run (e.g. the index of a chunk's first update), on every
+        device of the mesh (each process supplies its own copy)."""
+        data = np.asarray(value)
+        return jax.make_array_from_callback(data.shape, NamedSharding(self.mesh, P()), lambda index: data[index])
 
     def map(self, fn, *host_args):
         """Run ``fn`` vmapped and sharded over host pytrees with [num_seeds] leading axes; -> host."""
@@ -182,15 +196,20 @@ class SequentialPlan:
     def gather(self, tree):
         return jax.tree.map(lambda x: x if _is_key(x) else np.asarray(x), tree)
 
-    def compile(self, fn, *args):
-        """``fn`` jitted once and applied to each seed's slice in turn; results stacked."""
+    def compile(self, fn, *args, shared: int = 0):
+        """``fn`` jitted once and applied to each seed's slice in turn (the last ``shared``
+        arguments passed whole to each); results stacked."""
         jitted = jax.jit(fn)
 
-        def run(*batched):
-            outs = [jitted(*jax.tree.map(lambda x: x[i], batched)) for i in range(self.num_seeds)]
+        def run(*args):
+            batched, common = args[:len(args) - shared], args[len(args) - shared:]
+            outs = [jitted(*jax.tree.map(lambda x: x[i], batched), *common) for i in range(self.num_seeds)]
             return jax.tree.map(lambda *leaves: jnp.stack(leaves), *outs)
 
         return run
+
+    def put_shared(self, value):
+        return value
 
     def map(self, fn, *host_args):
         return self.gather(self.compile(fn)(*host_args))

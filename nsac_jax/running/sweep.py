@@ -73,14 +73,15 @@ def run_sweep(base_config, grid: dict, num_seeds: int, base_seed: int = 0, eval_
     keys_s, hyper_s = plan.put(keys), plan.put(hyper)
     init = plan.compile(lambda k, h: with_hyper(trainer, h).init(k), keys_s, hyper_s)
     state = init(keys_s, hyper_s)
-    run = plan.compile(lambda s, h: with_hyper(trainer, h).run(s, chunk), state, hyper_s)
+    run = plan.compile(lambda s, h, first: with_hyper(trainer, h).run(s, chunk, None, first), state, hyper_s,
+                       plan.put_shared(np.int32(0)), shared=1)
     compile_seconds = time.perf_counter() - t0
     log(f"sweep: {len(points)} grid point(s) x {num_seeds} seed(s) = {num_runs} runs on {plan.num_devices} device(s), "
         f"{updates} updates each; compiled in {compile_seconds:.1f} s")
     t1 = time.perf_counter()
     returns = []
     for done in range(chunk, updates + 1, chunk):
-        state, metrics = run(state, hyper_s)
+        state, metrics = run(state, hyper_s, plan.put_shared(np.int32(done - chunk)))
         returns.append(plan.gather(metrics["return_mean"]))
         log(f"sweep: update {done}/{updates}  return {np.nanmean(returns[-1][:, -1]):.2f}")
     train_seconds = time.perf_counter() - t1
