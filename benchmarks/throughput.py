@@ -5,19 +5,22 @@ compile time excluded) with the same rollout shape (E envs x S steps per update)
 count (``--seeds``, default 1, 8 and 32), in ``--rounds`` rounds over all of them, the fastest
 round kept per learner and seed count (two single runs on this 2-core machine gave PPO at 8
 seeds 318k and 153k env steps/s); PPO uses 64x64 tanh MLPs for actor and critic and
-purejaxrl's fast schedule, 4 epochs of 4 minibatches (256 of the 1,024 samples). Also: the
+purejaxrl's fast schedule, 4 epochs of 4 minibatches (256 of the 1,024 samples); NSAC also with
+``search_every`` = ``--search-every`` (a rule searched on every N-th update once the ensembles
+are full, the refit alone between), learner "nsac_search_every". Also: the
 8-seed vs 1-seed wall time, peak memory (RSS) of an 8-seed NSAC run in a fresh process, and
 jitted batch inference of a 12-rule policy against the MLP actor on 100,000 states. Targets
 (issue 19): NSAC >= PPO env steps/s at every seed count; 8-seed peak memory < 2 GiB. Writes
 benchmarks/results/throughput.json. Time it on a quiet machine: the load average at the end is
 recorded with the figures.
 
-    python benchmarks/throughput.py [--total-steps 131072] [--seeds 1 8 32] [--rounds 3]
+    python benchmarks/throughput.py [--total-steps 131072] [--seeds 1 8 32] [--rounds 3] [--search-every 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import subprocess
 import sys
@@ -85,21 +88,29 @@ def main() -> None:
     parser.add_argument("--total-steps", type=int, default=131_072, help="env steps per seed for each timed run")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32], help="seed counts to time (1 and 8 always)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds over every run, the fastest kept (default 3)")
+    parser.add_argument("--search-every", type=int, default=4,
+                        help="NSAC's search_every for its second timed config (default 4; 1 skips it)")
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
+    if args.search_every < 1:
+        parser.error(f"--search-every must be >= 1, got {args.search_every}")
     steps = args.total_steps
     seed_counts = sorted({1, 8, *args.seeds})
     if seed_counts[0] < 1:
         parser.error(f"--seeds must be >= 1, got {seed_counts[0]}")
     nsac = NSACConfig(env="CartPole-v1", num_envs=E, rollout_steps=S, total_steps=steps)
     ppo = PPOConfig(env="CartPole-v1", num_envs=E, rollout_steps=S, total_steps=steps, minibatch_size=256, num_epochs=4)
+    learners = [("nsac", "nsac", nsac), ("ppo", "ppo", ppo)]
+    if args.search_every > 1:
+        learners.append(("nsac_search_every", "nsac", dataclasses.replace(nsac, search_every=args.search_every)))
     all_runs = []
-    for r in range(args.rounds):  # NSAC and PPO back to back at each count, so both see the same machine
+    for r in range(args.rounds):  # the learners back to back at each count, so all see the same machine
         for seeds in seed_counts:
-            for algo, config in (("nsac", nsac), ("ppo", ppo)):
-                all_runs.append({**timed_run(algo, config, seeds), "round": r, "load_average": os.getloadavg()[0]})
-                print(f"round {r + 1}: {algo} {seeds} seeds: {all_runs[-1]['env_steps_per_second']:.0f} env steps/s",
+            for name, algo, config in learners:
+                all_runs.append({**timed_run(algo, config, seeds), "algo": name, "round": r,
+                                 "load_average": os.getloadavg()[0]})
+                print(f"round {r + 1}: {name} {seeds} seeds: {all_runs[-1]['env_steps_per_second']:.0f} env steps/s",
                       flush=True)
     best = {}
     for run in all_runs:  # per learner and seed count, the fastest round
@@ -117,6 +128,10 @@ def main() -> None:
         "ppo_schedule": {"num_epochs": ppo.num_epochs, "minibatch_size": ppo.minibatch_size},
         "nsac_vs_ppo_steps_per_second": {
             str(n): by["nsac", n]["env_steps_per_second"] / by["ppo", n]["env_steps_per_second"] for n in seed_counts},
+        "search_every": args.search_every,
+        "nsac_search_every_vs_ppo_steps_per_second": {
+            str(n): by["nsac_search_every", n]["env_steps_per_second"] / by["ppo", n]["env_steps_per_second"]
+            for n in seed_counts} if args.search_every > 1 else None,
         "nsac_8_vs_1_seed_wall_ratio": by["nsac", 8]["train_seconds"] / by["nsac", 1]["train_seconds"],
         "nsac_8_seed_peak_rss_bytes": peak,
         "inference": inference_timing(),
@@ -124,11 +139,14 @@ def main() -> None:
         "jax_version": jax.__version__,
     }
     write_json_atomic(RESULTS / "throughput.json", result)
-    print(f"{'learner':8s} {'seeds':>5s} {'train s':>8s} {'env steps/s':>12s}")
+    print(f"{'learner':17s} {'seeds':>5s} {'train s':>8s} {'env steps/s':>12s}")
     for r in runs:
-        print(f"{r['algo']:8s} {r['seeds']:5d} {r['train_seconds']:8.1f} {r['env_steps_per_second']:12.0f}")
+        print(f"{r['algo']:17s} {r['seeds']:5d} {r['train_seconds']:8.1f} {r['env_steps_per_second']:12.0f}")
     ratios = ", ".join(f"{n} seeds {r:.2f}" for n, r in result["nsac_vs_ppo_steps_per_second"].items())
     print(f"NSAC/PPO steps/s: {ratios} (target >= 1 at each)")
+    if args.search_every > 1:
+        ratios = ", ".join(f"{n} seeds {r:.2f}" for n, r in result["nsac_search_every_vs_ppo_steps_per_second"].items())
+        print(f"NSAC (search_every {args.search_every})/PPO steps/s: {ratios}")
     print(f"NSAC 8-seed / 1-seed wall time: {result['nsac_8_vs_1_seed_wall_ratio']:.2f}")
     print(f"NSAC 8-seed peak RSS: {peak / 2**30:.2f} GiB (target < 2)" if peak else f"peak memory run failed: {mem.stderr[-500:]}")
     inf = result["inference"]["seconds_per_batch"]
