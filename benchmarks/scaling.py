@@ -38,7 +38,7 @@ for n in json.loads(sys.argv[2]):
     keys = plan.put(seed_keys(0, n))
     init = plan.compile(tr.init, keys)
     state = init(keys)
-    run = plan.compile(lambda s: tr.run(s, config.num_updates), state)
+    run = plan.compile(lambda s: tr.run(s, config.num_updates, None, 0), state)
     compile_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     state, metrics = run(state)

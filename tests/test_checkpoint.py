@@ -1,5 +1,7 @@
 """Checkpoints: exact resume, corrupt checkpoints skipped, SIGINT writes one and exits."""
 
+import csv
+import io
 import json
 import shutil
 import signal
@@ -142,3 +144,20 @@ def test_sympol_resumes_bit_identically_from_a_checkpoint_before_its_rollouts_gr
     assert files_of(copy) == files_of(full)
     steps = [int(r.split(",")[2]) for r in (full / "curves.csv").read_text().splitlines()[1:] if r.startswith("0,")]
     assert sorted(set(np.diff([0, *steps]))) == [64, 128, 256]  # the run went through all three phases
+
+
+@pytest.mark.slow  # a second training run and its resume: the group .ci/run runs with -m slow
+def test_resume_keeps_the_search_every_schedule(tmp_path):
+    """A resumed run's chunks take their first update index from the checkpoint, so a run with
+    ``search_every = 3`` resumes to the same files; a schedule restarted at 0 would search on
+    other updates (checked to fail with the resumed chunks' indices counted from 0)."""
+    config = tmp_path / "search_every.toml"
+    config.write_text("search_every = 3\nmax_kl = 0.0\n")   # unbounded: most replacements tried are kept
+    out = tmp_path / "run"
+    assert main(["train", *ARGS, "--config", str(config), "--out", str(out)]) == 0
+    rows = list(csv.DictReader(io.StringIO((out / "curves.csv").read_text())))
+    checkpointed = min(json.loads(p.read_text())["update"] for p in (out / "checkpoints").glob("ckpt_*.json"))
+    assert any(int(r["update"]) > checkpointed and r["replacement_accepted"] == "1" for r in rows)   # what a shift would move
+    copy = resumable_copy(out, tmp_path, keep=1)
+    assert main(["train", "--resume", str(copy)]) == 0
+    assert files_of(copy) == files_of(out)

@@ -30,26 +30,28 @@ def assert_same_step(got, want, rtol=1e-5):
     np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=rtol, atol=1e-6)
 
 
-@pytest.mark.parametrize("step_validation", ["off", pytest.param("next", marks=pytest.mark.slow)])
-def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_validation):
-    every = trainer(search_every=3, step_validation=step_validation)
-    always = trainer(step_validation=step_validation)
-    refit_only = trainer(replacement=False, step_validation=step_validation)
+@pytest.mark.parametrize("step_validation, bounds", [
+    pytest.param("off", {}, marks=pytest.mark.slow),   # CartPole's preset: max_kl 0.01, refits backtracked into it
+    ("off", {"max_kl": 0.0, "max_kl_refit": False}),   # unbounded: the due updates' replacements are kept
+    pytest.param("halves", {"max_kl": 0.0, "max_kl_refit": False}, marks=pytest.mark.slow),
+])
+def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_validation, bounds):
+    every = trainer(search_every=3, step_validation=step_validation, **bounds)
+    always = trainer(step_validation=step_validation, **bounds)
+    refit_only = trainer(replacement=False, step_validation=step_validation, **bounds)
     assert every.growth_updates == 2
     state = every.init(jax.random.key(4))
     step = jax.jit(always.update)
-    for _ in range(8):   # full ensembles ("next" takes a step at most every other update)
+    for _ in range(8):   # full ensembles
         state, _ = step(state)
     assert bool(np.all(state.ensemble.rule_mask))
-    update = jax.jit(every.update)
-    for index, reference in ((8, always), (9, refit_only), (10, refit_only), (11, always)):
-        due = every.search_due(index)
-        assert bool(due) == (reference is always)
+    update, kept = jax.jit(every.update), 0
+    for index in range(8, 26):
+        reference = always if (index - 2) % 3 == 0 else refit_only
+        assert bool(every.search_due(index)) == (reference is always)
         got, metrics = update(state, None, index)
         want, want_metrics = jax.jit(reference.update)(state)
         assert_same_step(got.ensemble, want.ensemble)
-        if step_validation == "next":
-            assert_same_step(got.proposal, want.proposal)
         if reference is refit_only:
             assert not bool(metrics["replacement_accepted"]) and int(metrics["rules_changed"]) == 0
             for name in RULES:   # the refit keeps every rule
@@ -57,6 +59,36 @@ def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_valid
                                               np.asarray(getattr(state.ensemble, name)))
         else:
             assert bool(metrics["replacement_accepted"]) == bool(want_metrics["replacement_accepted"])
+            kept += int(metrics["rules_changed"]) > 0
+        state = got
+    if not bounds:
+        return
+    assert kept > 0   # a due update replaced a rule, which the refit alone cannot: the two branches differ
+
+
+def primitive_names(jaxpr) -> set[str]:
+    """The primitives of ``jaxpr`` and of every jaxpr nested in its equations (scan bodies, branches)."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    names |= primitive_names(inner)
+    return names
+
+
+def test_the_search_is_a_real_branch_under_vmap_only_with_the_unbatched_index():
+    every, always = trainer(search_every=3), trainer()
+    state = jax.vmap(every.init)(seed_keys(0, 2))
+
+    def traced(tr, first):
+        return primitive_names(jax.make_jaxpr(jax.vmap(lambda s: tr.run(s, 2, None, first)))(state).jaxpr)
+
+    assert "cond" in traced(every, 0)
+    assert "cond" not in traced(every, None)   # from the batched state.update: both branches, then a select
+    assert "cond" not in traced(always, 0)
 
 
 def test_growth_updates_count_the_free_slots():
@@ -71,6 +103,8 @@ def test_growth_updates_count_the_free_slots():
 def test_search_every_is_validated(bad):
     with pytest.raises(ValueError, match=r"search_every: expected an integer in \[1, 10000\]"):
         NSACConfig(env="CartPole-v1", search_every=bad)
+    with pytest.raises(ValueError, match='search_every: expected 1 with step_validation "next"'):
+        NSACConfig(env="CartPole-v1", search_every=2, step_validation="next")
 
 
 @pytest.mark.slow  # a 3-seed run and two 8-update programs, 40 s

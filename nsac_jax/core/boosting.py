@@ -64,13 +64,14 @@ class SearchConfig:
 @struct.dataclass
 class Batch:
     """Data of one boosting step: x [n, d], targets (pytree, leading n), sample_weight [n], the
-    candidate propositions, and ``candidates`` = ``ogb.candidate_extents(x, props)`` where the
-    caller built it once for several steps or searches (else each search builds it)."""
+    candidate propositions (None where no rule is searched on it, e.g. a refit or a KL measure),
+    and ``candidates`` = ``ogb.candidate_extents(x, props)`` where the caller built it once for
+    several steps or searches (else each search builds it)."""
 
     x: jax.Array
     targets: Any
     sample_weight: jax.Array
-    props: Propositions
+    props: Propositions | None
     candidates: ogb.CandidateExtents | None = None
 
 
@@ -226,7 +227,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         grown, grown_outputs, conj = grow(ensemble, outputs)
         return grown, StepInfo(ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs), full,
                                jnp.ones((), bool), conj.score, grown_outputs)
-    previous, kept = refit_step(ensemble, batch, sample_loss, cfg, outputs)
+    previous, previous_info = refit_step(ensemble, batch, sample_loss, cfg, outputs)
     unused = ogb.Conjunction(
         ensemble.features[actions, slots], ensemble.thresholds[actions, slots],
         ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
@@ -237,7 +238,7 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
     # The reduced ensemble starts from the previous ensemble's refit weights, which are closer to its optimum.
     reduced = refit_weights(reduced, batch, sample_loss, cfg, reduced_outputs)
     grown, grown_outputs, conj = grow(reduced, reduced_outputs)
-    previous_loss = kept.loss
+    previous_loss = previous_info.loss
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs)
     replacing = jnp.any(full)
     allowed = cfg.replacement | ~replacing

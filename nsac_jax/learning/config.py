@@ -48,8 +48,10 @@ class NSACConfig(ConfigBase):
     trust region), entropy bonus ``entropy_coef``, ``replacement`` of the weakest rule once full;
     ``search_every`` > 1: once the ensembles are full (after the first updates, one rule per action
     each), a rule is searched (a replacement tried) on every ``search_every``-th update only, and
-    the updates between refit the weights alone (backtracked into ``max_kl`` with ``max_kl_refit``),
-    which skips the search, its thresholds and two of its three refits there;
+    the updates between refit the weights alone (backtracked into ``anchor_kl``, and into
+    ``max_kl`` with ``max_kl_refit``), which skips the search, its thresholds and two of its three
+    refits there (not with ``step_validation`` "next", whose kept proposals alternate with
+    discarded ones and could all miss the updates due);
     ``actor_exclude`` names observation features the rules may not test (the critic still sees them).
     ``intercept``: slot 0 of every action holds the rule "always" from the start and is never
     replaced, so every action has a bias (one of its ``num_rules``); without it a state no rule
@@ -222,6 +224,10 @@ class NSACConfig(ConfigBase):
         if self.intercept and self.num_rules < 2:
             raise ValueError(f"intercept: takes one of the num_rules slots; expected num_rules >= 2, got {self.num_rules}")
         check_choice("step_validation", self.step_validation, STEP_VALIDATIONS)
+        if self.search_every > 1 and self.step_validation == "next":
+            raise ValueError("search_every: expected 1 with step_validation \"next\", which discards the proposal of "
+                             "every update that takes the previous one, so the searches due could all be discarded; "
+                             f"got {self.search_every}")
         check_int("trust_states", self.trust_states, 0, 2**20)
         if self.trust_states and not (self.max_kl or self.anchor_kl):
             raise ValueError("trust_states: bounds the KL to the rollout or start policy on past states; set max_kl > 0 "

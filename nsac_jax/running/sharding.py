@@ -201,8 +201,8 @@ class SequentialPlan:
         arguments passed whole to each); results stacked."""
         jitted = jax.jit(fn)
 
-        def run(*args):
-            batched, common = args[:len(args) - shared], args[len(args) - shared:]
+        def run(*inputs):
+            batched, common = inputs[:len(inputs) - shared], inputs[len(inputs) - shared:]
             outs = [jitted(*jax.tree.map(lambda x: x[i], batched), *common) for i in range(self.num_seeds)]
             return jax.tree.map(lambda *leaves: jnp.stack(leaves), *outs)
 
