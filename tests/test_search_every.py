@@ -30,9 +30,11 @@ def assert_same_step(got, want, rtol=1e-5):
     np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=rtol, atol=1e-6)
 
 
+# each variant compiles three trainers' updates (about 30 s): the slow group, which .ci/run runs with -m slow
 @pytest.mark.parametrize("step_validation, bounds", [
     pytest.param("off", {}, marks=pytest.mark.slow),   # CartPole's preset: max_kl 0.01, refits backtracked into it
-    ("off", {"max_kl": 0.0, "max_kl_refit": False}),   # unbounded: the due updates' replacements are kept
+    pytest.param("off", {"max_kl": 0.0, "max_kl_refit": False},   # unbounded: the due updates' replacements are kept
+                 marks=pytest.mark.slow),
     pytest.param("halves", {"max_kl": 0.0, "max_kl_refit": False}, marks=pytest.mark.slow),
 ])
 def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_validation, bounds):
