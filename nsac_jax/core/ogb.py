@@ -33,6 +33,7 @@ import numpy as np
 from flax import struct
 
 from nsac_jax.core.propositions import Propositions
+from nsac_jax.util.sorting import sortable_keys
 
 
 def span_tolerance(dtype) -> float:
@@ -168,7 +169,7 @@ def candidate_rank(candidates: CandidateExtents, valid: jax.Array) -> jax.Array:
     """Tie-break priority of every candidate [d*T*2]: smaller support among the ``valid`` [n]
     samples first, then (feature, threshold, <= before >=) order, as in the reference code."""
     support = jnp.matmul(candidates.matrix, valid.astype(candidates.matrix.dtype), precision=jax.lax.Precision.HIGHEST)
-    order = jnp.argsort(support, stable=True)
+    order = jnp.argsort(sortable_keys(support), stable=True)  # integer keys: a faster sort, the same order
     return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
 

@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from nsac_jax.util.sorting import sort_floats
+
 QCUT_BINS = 5
 
 
@@ -33,10 +35,14 @@ class Propositions:
     ge_valid: jax.Array
 
 
+def _masked_sort(column: jax.Array, weight: jax.Array) -> jax.Array:
+    """column [n] sorted, the samples with weight 0 replaced by the dtype's largest value (last)."""
+    return sort_floats(jnp.where(weight > 0, column, jnp.finfo(column.dtype).max))
+
+
 def _masked_quantiles(column: jax.Array, weight: jax.Array, levels: jax.Array) -> jax.Array:
     """Linear-interpolation quantiles of the samples with weight > 0. column [n] -> [L]."""
-    big = jnp.finfo(column.dtype).max
-    return _sorted_quantiles(jnp.sort(jnp.where(weight > 0, column, big)), jnp.sum(weight > 0), levels)
+    return _sorted_quantiles(_masked_sort(column, weight), jnp.sum(weight > 0), levels)
 
 
 def _sorted_quantiles(ordered: jax.Array, n_valid: jax.Array, levels: jax.Array) -> jax.Array:
@@ -56,10 +62,13 @@ def _sorted_quantiles(ordered: jax.Array, n_valid: jax.Array, levels: jax.Array)
 def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     # np.linspace(0, 1, QCUT_BINS + 1)[1:] exactly (0.6000000000000001, not 0.6, in float64)
     levels = jnp.asarray(np.linspace(0.0, 1.0, QCUT_BINS + 1)[1:], column.dtype)
-    edges = _masked_quantiles(column, weight, levels)
+    ordered = _masked_sort(column, weight)
+    edges = _sorted_quantiles(ordered, jnp.sum(weight > 0), levels)
     big = jnp.finfo(column.dtype).max
-    valid_values = jnp.where(weight > 0, column, big)
-    distinct = jnp.unique(valid_values, size=QCUT_BINS + 1, fill_value=big)
+    # the first QCUT_BINS + 1 distinct values, as jnp.unique(size=...) gives them, from the one sort
+    first = jnp.concatenate([jnp.ones(1, bool), ordered[1:] != ordered[:-1]]) & (ordered < big)
+    (starts,) = jnp.nonzero(first, size=QCUT_BINS + 1, fill_value=0)
+    distinct = jnp.where(jnp.arange(QCUT_BINS + 1) < jnp.sum(first), ordered[starts], big)
     is_value = distinct < big
     n_distinct = jnp.sum(is_value)
     few = n_distinct <= QCUT_BINS

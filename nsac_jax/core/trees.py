@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from nsac_jax.util.sorting import sort_floats
+
 
 @struct.dataclass
 class HardTree:
@@ -96,7 +98,7 @@ def entmax15(z: jax.Array) -> jax.Array:
     the sort-based formula's ``sqrt`` is not)."""
     z = z / 2.0
     z = z - jnp.max(z, axis=-1, keepdims=True)
-    zs = -jnp.sort(-z, axis=-1)
+    zs = -sort_floats(-z)
     k = jnp.arange(1, z.shape[-1] + 1, dtype=z.dtype)
     mean = jnp.cumsum(zs, axis=-1) / k
     mean_sq = jnp.cumsum(zs**2, axis=-1) / k
