@@ -17,11 +17,11 @@ after a compiling one:
 | gradient | ``boosting.score_gradient``: per-sample gradient of the policy loss w.r.t. the scores |
 | search | ``boosting.search_rules``: the OGB search of one rule per action (basis, projection, conjunctions) |
 | refit | ``boosting.refit_weights``: one fully corrective Newton refit |
-| boost step | ``boosting.boost_step``: the whole actor step (3 refits, gradient, search, 2 losses) |
+| boost step | ``boosting.boost_step``: the whole actor step (2 refits, gradient, search, 2 losses) |
 | update | ``Trainer.update``: all of it, as training runs it |
 
-"replacement overhead" = boost step - (gradient + search + refit): what the remove-refit and
-keep-the-previous-ensemble paths cost beyond one plain grow step. Stages are timed apart, so
+"replacement overhead" = boost step - (gradient + search + refit): what the current ensemble's
+refit and the keep-or-swap choice cost beyond one plain grow step. Stages are timed apart, so
 their sum need not equal the update (fusion across stage boundaries, dispatch). Writes
 ``results/profile.json`` and ``results/profile.md``. Timings are wall times on this machine:
 compare the shares, and rerun on a quiet machine before quoting absolute figures.

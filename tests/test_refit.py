@@ -10,6 +10,7 @@ import pytest
 import scipy.optimize
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from jaxpr_primitives import primitive_counts
 
 from nsac_jax.core import boosting, propositions, refit
 from nsac_jax.core.rules import empty_ensemble, masked_logits
@@ -453,3 +454,15 @@ def test_replacement_on_random_full_ensembles_never_increases_loss(kind):
         assert not bool(info_off.accepted)
         np.testing.assert_array_equal(np.asarray(frozen.cond_mask), np.asarray(ensemble.cond_mask))
         assert float(loss(frozen, batch)) <= before + 1e-12 * abs(before)
+
+
+def test_a_replacement_refits_the_previous_and_the_grown_ensemble_only():
+    """The replacement path refits twice (the ensemble as it is, and with the new rule), not the
+    reduced ensemble before the search (boosting's module docstring): two Newton refits, each one
+    ``eigh`` in its loop, in the step's program; a grow-only step has one."""
+    batch = boost_batch("pg", seed=0)
+    ensemble = float64_ensemble(2, 3, 2)
+    for grow_only, refits in ((False, 2), (True, 1)):
+        cfg = boosting.SearchConfig(reg=0.01, newton_steps=4, grow_only=grow_only)
+        jaxpr = jax.make_jaxpr(lambda e, b, c=cfg: boosting.boost_step(e, b, LOSSES["pg"], c))(ensemble, batch)
+        assert primitive_counts(jaxpr.jaxpr)["eigh"] == refits, grow_only

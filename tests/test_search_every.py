@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 from conftest import tiny_fields
+from jaxpr_primitives import primitive_counts
 
 from nsac_jax.learning.config import NSACConfig
 from nsac_jax.learning.nsac import make_trainer
@@ -68,25 +69,12 @@ def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_valid
     assert kept > 0   # a due update replaced a rule, which the refit alone cannot: the two branches differ
 
 
-def primitive_names(jaxpr) -> set[str]:
-    """The primitives of ``jaxpr`` and of every jaxpr nested in its equations (scan bodies, branches)."""
-    names = set()
-    for eqn in jaxpr.eqns:
-        names.add(eqn.primitive.name)
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (tuple, list)) else (value,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    names |= primitive_names(inner)
-    return names
-
-
 def test_the_search_is_a_real_branch_under_vmap_only_with_the_unbatched_index():
     every, always = trainer(search_every=3), trainer()
     state = jax.vmap(every.init)(seed_keys(0, 2))
 
     def traced(tr, first):
-        return primitive_names(jax.make_jaxpr(jax.vmap(lambda s: tr.run(s, 2, None, first)))(state).jaxpr)
+        return set(primitive_counts(jax.make_jaxpr(jax.vmap(lambda s: tr.run(s, 2, None, first)))(state).jaxpr))
 
     assert "cond" in traced(every, 0)
     assert "cond" not in traced(every, None)   # from the batched state.update: both branches, then a select

@@ -2,8 +2,13 @@
 
 ``boost_step`` is shared by the supervised learner and the NSAC actor. For every action's
 ensemble it picks a slot (the first free one; once full, the used rule with the smallest
-``|w|``), removes what is there and refits, searches a new rule by OGB on the gradient of the
-loss at the reduced ensemble, inserts it and refits all weights fully correctively. While the
+``|w|``), removes what is there (the other rules keep the weights of the previous ensemble's
+refit on the batch), searches a new rule by OGB on the gradient of the loss at that reduced
+ensemble, inserts it and refits all weights fully correctively. (The reduced ensemble is not
+refit before the search: the search projects the gradient off the span of the rules that stay,
+the removed rule is the weakest, and the grown ensemble is refit anyway. That refit was a third
+per step and cost 18% of a CartPole update at 8 seeds; without it the classic-control targets
+still hold at 10 seeds, README "Throughput".) While the
 ensemble still has free slots the result is kept; once full (rule replacement, Shalev-Shwartz et
 al. 2010) it is kept only if the regularised loss is below that of the previous ensemble refit
 on the same batch (and, where the caller gives one, meets its ``replacement_allowed`` condition),
@@ -233,10 +238,8 @@ def boost_step(ensemble: RuleEnsemble, batch: Batch, sample_loss, cfg: SearchCon
         ensemble.signs[actions, slots], jnp.zeros_like(ensemble.cond_mask[actions, slots]),
         jnp.zeros(ensemble.num_actions),
     )
-    reduced = set_rule(previous, actions, slots, unused, jnp.zeros_like(full))
+    reduced = set_rule(previous, actions, slots, unused, jnp.zeros_like(full))  # not refit: module docstring
     reduced_outputs = slot_outputs(outputs, reduced, batch.x, actions, slots, cfg.shared)
-    # The reduced ensemble starts from the previous ensemble's refit weights, which are closer to its optimum.
-    reduced = refit_weights(reduced, batch, sample_loss, cfg, reduced_outputs)
     grown, grown_outputs, conj = grow(reduced, reduced_outputs)
     previous_loss = previous_info.loss
     grown_loss = ensemble_loss(grown, batch, sample_loss, cfg.reg, cfg.shared, grown_outputs)
