@@ -526,7 +526,9 @@ class Trainer(Learner):
         search_due = self.search_due(state.update if index is None else index)
         state, info, batch, validation = self.actor_update(state, traj, adv, search_due)
         ensemble = state.ensemble
-        n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble), batch.targets
+        # the step's rule outputs on the batch where they are the ensemble's, [n, A, K] (not validated, not shared)
+        known = info.outputs if c.step_validation == "off" and not self.search.shared else None
+        n, kl, (_, _, old_logp, mask) = c.steps_per_update, batch_kl(batch, ensemble, known), batch.targets
         metrics = {
             "env_steps": (state.update + 1 + c.warm_start_updates + c.critic_warmup_updates) * n,
             "return_mean": recent_return(runner),
