@@ -535,3 +535,29 @@ def test_candidate_rank_counts_only_samples_with_weight():
     props = jax.device_get(_qcut(jnp.asarray(x)))
     got = np.asarray(ogb.candidate_rank(ogb.candidate_extents(jnp.asarray(x), props), jnp.asarray(valid)))
     np.testing.assert_array_equal(got, brute_rank(x[valid], props))
+
+
+BINS = propositions.QCUT_BINS
+QCUT_VALUES = [-np.inf, -1.0, -0.0, 0.0, 1.0, 2.0, 5.0, float(np.finfo(np.float32).max), np.inf, np.nan]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from(QCUT_VALUES), min_size=12, max_size=12),
+       st.lists(st.booleans(), min_size=12, max_size=12))
+def test_qcut_distinct_values_are_numpys_unique(values, kept):
+    """With few distinct values the thresholds are those of ``np.unique`` of the kept samples
+    (the dropped ones counted as the dtype's largest value, as the code does), padded with it, in
+    every slot, the invalid ones included; infinities and NaN are never values."""
+    x = np.asarray(values, np.float32)[:, None]
+    weight = np.asarray(kept, np.float32)
+    big = np.finfo(np.float32).max
+    distinct = np.unique(np.where(weight > 0, x[:, 0], big))[: BINS + 1]  # NaNs one value, -0.0 == 0.0
+    distinct = np.concatenate([distinct, np.full(BINS + 1 - distinct.size, big, np.float32)])
+    count = int(np.sum(distinct < big))
+    got = jax.device_get(_qcut(jnp.asarray(x), jnp.asarray(weight)))
+    if count <= BINS:
+        np.testing.assert_array_equal(got.thresholds[0], distinct[:BINS])
+        np.testing.assert_array_equal(got.le_valid[0], np.arange(BINS) < count - 1)
+        np.testing.assert_array_equal(got.ge_valid[0], (np.arange(BINS) > 0) & (np.arange(BINS) < count))
+    else:
+        assert got.le_valid.all() and got.ge_valid.all()

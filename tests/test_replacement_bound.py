@@ -13,7 +13,7 @@ from conftest import tiny_fields
 from nsac_jax.core import boosting
 from nsac_jax.core.rules import empty_ensemble, log_probs, rule_outputs
 from nsac_jax.learning.config import NSACConfig
-from nsac_jax.learning.nsac import batch_kl, make_train
+from nsac_jax.learning.nsac import batch_kl, make_train, make_trainer
 
 # 2 rules per action: the ensembles are full after one update, so most updates try a replacement
 FAST = dict(num_rules=2, critic_epochs=1, critic_minibatches=2, num_thresholds=4, newton_steps=2)
@@ -89,3 +89,29 @@ def test_max_kl_is_validated():
         NSACConfig(max_kl=-0.1)
     with pytest.raises(ValueError, match="max_kl_refit"):
         NSACConfig(max_kl_refit="yes")
+
+
+@pytest.mark.slow
+def test_the_steps_rule_outputs_are_those_of_the_ensemble_it_keeps():
+    """``Trainer.update``'s kl metric reuses ``StepInfo.outputs``: on every path of the actor step
+    (growth, a replacement kept or refused, ``search_every``'s refit-only branch, the backtracking
+    into ``max_kl`` and ``anchor_kl``, which changes only weights) they are the rule outputs of the
+    ensemble the step returns, on its batch."""
+    trainer = make_trainer(NSACConfig(**tiny_fields(10, **FAST, search_every=2, max_kl=0.01, max_kl_refit=True,
+                                                    anchor_kl=0.05)))
+
+    @jax.jit
+    def step(state, index):
+        rollout_key, critic_key = jax.random.split(state.key)
+        _, traj, _, rolled = trainer.rollout(rollout_key, state)
+        adv, rolled, _ = trainer.critic_update(critic_key, rolled, traj)
+        stepped, info, batch, _ = trainer.actor_update(rolled, traj, adv, trainer.search_due(index))
+        same = jnp.array_equal(info.outputs, rule_outputs(stepped.ensemble, batch.x))
+        return same, info.accepted & jnp.any(info.full), trainer.update(state, None, index)[0]
+
+    state, replaced = trainer.init(jax.random.key(0)), 0
+    for index in range(10):
+        same, kept, state = step(state, jnp.int32(index))
+        assert bool(same), index
+        replaced += int(kept)
+    assert 0 < replaced < 8   # kept and refused replacements both among the 8 updates after growth

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -38,11 +39,22 @@ def test_float64_sort_matches_numpy_and_keys_round_trip():
         assert keys.dtype == jnp.int64
         back = np.asarray(from_keys(keys, jnp.float64))
     assert_sorted_like_numpy(got, x)
-    finite = ~np.isnan(x) & (x != 0)
-    assert np.array_equal(back[finite].view(np.int64), x[finite].view(np.int64))  # bit for bit
+    nonzero = ~np.isnan(x) & (x != 0)
+    assert np.array_equal(back[nonzero].view(np.int64), x[nonzero].view(np.int64))  # bit for bit
 
 
 def test_sort_along_an_axis_of_a_batch():
     x = np.random.default_rng(1).normal(size=(3, 5, 7)).astype(np.float32)
     for axis in (0, 1, -1):
         np.testing.assert_array_equal(np.asarray(sort_floats(jnp.asarray(x), axis)), np.sort(x, axis))
+
+
+def test_half_precision_sorts_and_other_dtypes_are_refused():
+    rng = np.random.default_rng(2)
+    for dtype in (jnp.float16, jnp.bfloat16):
+        x = jnp.asarray(np.append(rng.normal(size=30) * 100, [np.inf, -np.inf, np.nan, 0.0, -0.0]), dtype)
+        want = np.sort(np.asarray(x, np.float32))  # every half value is exact in float32
+        assert_sorted_like_numpy(np.asarray(sort_floats(x), np.float32), want)
+    for bad in (jnp.arange(4), jnp.zeros(4, jnp.float8_e4m3fn)):
+        with pytest.raises(TypeError, match="sortable_keys: expected float16, bfloat16, float32 or float64"):
+            sortable_keys(bad)

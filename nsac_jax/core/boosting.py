@@ -6,7 +6,8 @@ ensemble it picks a slot (the first free one; once full, the used rule with the 
 refit on the batch), searches a new rule by OGB on the gradient of the loss at that reduced
 ensemble, inserts it and refits all weights fully correctively. (The reduced ensemble is not
 refit before the search: the search projects the gradient off the span of the rules that stay,
-the removed rule is the weakest, and the grown ensemble is refit anyway. That refit was a third
+which for the squared loss makes the refit change nothing it sees and for the others little (the
+removed rule is the weakest), and the grown ensemble is refit anyway. That refit was a third
 per step and cost 18% of a CartPole update at 8 seeds; without it the classic-control targets
 still hold at 10 seeds, README "Throughput".) While the
 ensemble still has free slots the result is kept; once full (rule replacement, Shalev-Shwartz et

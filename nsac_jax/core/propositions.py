@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from nsac_jax.util.sorting import sort_floats
+from nsac_jax.util.sorting import sort_floats, sortable_keys
 
 QCUT_BINS = 5
 
@@ -36,7 +36,8 @@ class Propositions:
 
 
 def _masked_sort(column: jax.Array, weight: jax.Array) -> jax.Array:
-    """column [n] sorted, the samples with weight 0 replaced by the dtype's largest value (last)."""
+    """column [n] sorted, the samples with weight 0 replaced by the dtype's largest value (after
+    every finite one)."""
     return sort_floats(jnp.where(weight > 0, column, jnp.finfo(column.dtype).max))
 
 
@@ -65,8 +66,10 @@ def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.A
     ordered = _masked_sort(column, weight)
     edges = _sorted_quantiles(ordered, jnp.sum(weight > 0), levels)
     big = jnp.finfo(column.dtype).max
-    # the first QCUT_BINS + 1 distinct values, as jnp.unique(size=...) gives them, from the one sort
-    first = jnp.concatenate([jnp.ones(1, bool), ordered[1:] != ordered[:-1]]) & (ordered < big)
+    # the first QCUT_BINS + 1 distinct values, as jnp.unique(size=..., fill_value=big) gives them, from
+    # the one sort: a value differs from the one before by its sort key (NaNs one value, as there)
+    keys = sortable_keys(ordered)
+    first = jnp.concatenate([jnp.ones(1, bool), keys[1:] != keys[:-1]])
     (starts,) = jnp.nonzero(first, size=QCUT_BINS + 1, fill_value=0)
     distinct = jnp.where(jnp.arange(QCUT_BINS + 1) < jnp.sum(first), ordered[starts], big)
     is_value = distinct < big

@@ -49,7 +49,7 @@ class NSACConfig(ConfigBase):
     ``search_every`` > 1: once the ensembles are full (after the first updates, one rule per action
     each), a rule is searched (a replacement tried) on every ``search_every``-th update only, and
     the updates between refit the weights alone (backtracked into ``anchor_kl``, and into
-    ``max_kl`` with ``max_kl_refit``), which skips the search, its thresholds and two of its three
+    ``max_kl`` with ``max_kl_refit``), which skips the search, its thresholds and one of its two
     refits there (not with ``step_validation`` "next", whose kept proposals alternate with
     discarded ones and could all miss the updates due);
     ``actor_exclude`` names observation features the rules may not test (the critic still sees them).

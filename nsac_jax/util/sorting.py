@@ -6,7 +6,9 @@ same sort of int32 (``[8, 4, 1024]``: 5.7 ms against 1.1 ms). Converting once, s
 integers and converting back gives the same values: the bit pattern of a float read as a signed
 integer is already ordered for non-negative floats, and a negative float's is ordered once its
 bits other than the sign are flipped (that map is its own inverse). As in ``jnp.sort``, NaNs go
-last and ``-0.0`` ties with ``0.0`` (both become ``0.0``). The keys are made with integer
+last and ``-0.0`` ties with ``0.0``; unlike it, the result holds one zero (``0.0``) and one NaN
+(where ``jnp.sort`` returns the input's own bits). Not differentiable: the bit casts have a
+zero gradient (``core.trees.entmax15``, which uses it, has a VJP of its own). The keys are made with integer
 operations only: XLA's CPU code flushes subnormal floats to zero in float comparisons, which
 would merge them with 0 (``jnp.sort`` itself misorders them, e.g. -1.4e-45 after 1e-38; these
 keys keep numpy's order).
@@ -17,7 +19,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-_INT_OF_WIDTH = {2: jnp.int16, 4: jnp.int32, 8: jnp.int64}
+_INT_OF = {jnp.dtype(jnp.float16): jnp.int16, jnp.dtype(jnp.bfloat16): jnp.int16,
+           jnp.dtype(jnp.float32): jnp.int32, jnp.dtype(jnp.float64): jnp.int64}
 
 
 def _flip_negatives(bits: jax.Array) -> jax.Array:
@@ -29,7 +32,9 @@ def _flip_negatives(bits: jax.Array) -> jax.Array:
 def sortable_keys(x: jax.Array) -> jax.Array:
     """Signed integers of ``x``'s width [...] ordered as ``x`` is (every NaN the largest key,
     ``-0.0`` and ``0.0`` the key 0)."""
-    bits = jax.lax.bitcast_convert_type(x, _INT_OF_WIDTH[x.dtype.itemsize])
+    if x.dtype not in _INT_OF:
+        raise TypeError(f"sortable_keys: expected float16, bfloat16, float32 or float64, got {x.dtype}")
+    bits = jax.lax.bitcast_convert_type(x, _INT_OF[x.dtype])
     largest = jnp.iinfo(bits.dtype).max
     magnitude = bits & largest
     infinity = jax.lax.bitcast_convert_type(jnp.asarray(jnp.inf, x.dtype), bits.dtype)
