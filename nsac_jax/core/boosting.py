@@ -6,10 +6,11 @@ ensemble it picks a slot (the first free one; once full, the used rule with the 
 refit on the batch), searches a new rule by OGB on the gradient of the loss at that reduced
 ensemble, inserts it and refits all weights fully correctively. (The reduced ensemble is not
 refit before the search: the search projects the gradient off the span of the rules that stay,
-which for the squared loss makes the refit change nothing it sees and for the others little (the
-removed rule is the weakest), and the grown ensemble is refit anyway. That refit was a third
-per step and cost 18% of a CartPole update at 8 seeds; without it the classic-control targets
-still hold at 10 seeds, README "Throughput".) While the
+which for the squared loss with uniform sample weights makes the refit change nothing it sees,
+and for the others changes it in a direction the removed rule, the weakest, barely moved; the
+grown ensemble is refit anyway. That refit was a third per step and cost 18% of a CartPole
+update at 8 seeds; without it the classic-control targets still hold at 10 seeds: README, the
+classic-control table and "Throughput".) While the
 ensemble still has free slots the result is kept; once full (rule replacement, Shalev-Shwartz et
 al. 2010) it is kept only if the regularised loss is below that of the previous ensemble refit
 on the same batch (and, where the caller gives one, meets its ``replacement_allowed`` condition),

@@ -66,8 +66,9 @@ def _qcut_column(column: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.A
     ordered = _masked_sort(column, weight)
     edges = _sorted_quantiles(ordered, jnp.sum(weight > 0), levels)
     big = jnp.finfo(column.dtype).max
-    # the first QCUT_BINS + 1 distinct values, as jnp.unique(size=..., fill_value=big) gives them, from
-    # the one sort: a value differs from the one before by its sort key (NaNs one value, as there)
+    # the first QCUT_BINS + 1 distinct values, as jnp.unique(size=..., fill_value=big) gives them (but
+    # subnormals kept apart from 0, as np.unique does), from the one sort: a value differs from the one
+    # before by its sort key (NaNs one value, as there)
     keys = sortable_keys(ordered)
     first = jnp.concatenate([jnp.ones(1, bool), keys[1:] != keys[:-1]])
     (starts,) = jnp.nonzero(first, size=QCUT_BINS + 1, fill_value=0)

@@ -3,15 +3,15 @@
 ``jnp.sort`` on floats compares with a total-order comparator that converts both operands to
 integers at every comparison; on XLA's CPU backend that made a float sort 5x slower than the
 same sort of int32 (``[8, 4, 1024]``: 5.7 ms against 1.1 ms). Converting once, sorting the
-integers and converting back gives the same values: the bit pattern of a float read as a signed
-integer is already ordered for non-negative floats, and a negative float's is ordered once its
-bits other than the sign are flipped (that map is its own inverse). As in ``jnp.sort``, NaNs go
-last and ``-0.0`` ties with ``0.0``; unlike it, the result holds one zero (``0.0``) and one NaN
-(where ``jnp.sort`` returns the input's own bits). Not differentiable: the bit casts have a
-zero gradient (``core.trees.entmax15``, which uses it, has a VJP of its own). The keys are made with integer
-operations only: XLA's CPU code flushes subnormal floats to zero in float comparisons, which
-would merge them with 0 (``jnp.sort`` itself misorders them, e.g. -1.4e-45 after 1e-38; these
-keys keep numpy's order).
+integers and converting back gives the same values (but for the zero and NaN below): the bit
+pattern of a float read as a signed integer is already ordered for non-negative floats, and a
+negative float's is ordered once its bits other than the sign are flipped (that map is its own
+inverse). As in ``jnp.sort``, NaNs go last and ``-0.0`` ties with ``0.0``; unlike it, the
+result holds one zero (``0.0``) and one NaN (where ``jnp.sort`` returns the input's own bits).
+Not differentiable: the bit casts have a zero gradient (``core.trees.entmax15``, which uses it,
+has a VJP of its own). The keys are made with integer operations only: XLA's CPU code flushes
+subnormal floats to zero in float comparisons, which would merge them with 0 (``jnp.sort``
+itself misorders them, e.g. -1.4e-45 after 1e-38; these keys keep numpy's order).
 """
 
 from __future__ import annotations
