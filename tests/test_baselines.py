@@ -139,7 +139,7 @@ def test_configs_use_zoo_values_per_env_and_validate_eagerly():
         a2c.A2CConfig.from_dict({"num_rules": 3})
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sympol", "dsdt"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("sympol", marks=pytest.mark.slow), "dsdt"])  # sympol ~10 s
 def test_init_seed_shares_the_networks_and_nothing_else(algo):
     """``init_seed >= 0``: two seeds start from the same actor and critic parameters, another
     ``init_seed`` from other ones, but the seeds' envs and keys still differ; at -1 (left out of

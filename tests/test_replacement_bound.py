@@ -67,6 +67,7 @@ def test_every_kept_replacement_is_within_the_bound():
     assert np.all(bounded["kl"][bounded["replacement_accepted"]] <= bound)
 
 
+@pytest.mark.slow  # ~16 s of training: the group .ci/run runs with -m slow
 def test_with_max_kl_refit_every_update_is_within_the_bound():
     free = metrics_of(0.0)
     bound = float(np.median(free["kl"]))   # half of the free run's updates exceed it

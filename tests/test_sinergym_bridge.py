@@ -272,6 +272,7 @@ def test_init_policy_fine_tuning_on_a_bridge_env_end_to_end(tmp_path):
         env.close()
 
 
+@pytest.mark.slow  # ~11 s, end-to-end: the group .ci/run runs with -m slow
 def test_training_restarts_a_killed_worker_and_counts_it_for_its_seed(tmp_path):
     from nsac_jax.learning.config import NSACConfig
     from nsac_jax.running.runner import run_training

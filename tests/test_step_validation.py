@@ -144,7 +144,7 @@ def validated_metrics(mode, updates=8):
     return jax.tree.map(np.asarray, jax.jit(make_train(config))(jax.random.key(5)).metrics)
 
 
-@pytest.mark.parametrize("mode", ["halves", pytest.param("next", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("mode", [pytest.param(m, marks=pytest.mark.slow) for m in ("halves", "next")])  # ~10 s each
 def test_training_keeps_only_steps_that_gain_on_held_out_data(mode):
     m = validated_metrics(mode)
     scale, gain = m["step_scale"], m["validation_gain"]

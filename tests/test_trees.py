@@ -412,6 +412,7 @@ def test_plateau_schedule_evaluates_each_period_once_and_scales_as_a_python_refe
     assert expected.min() < 1.0 and sum(due) == 1 + (steps_before[-1] // config.eval_every)
 
 
+@pytest.mark.slow  # ~9 s of training: the group .ci/run runs with -m slow
 def test_plateau_scale_multiplies_the_actor_steps_and_leaves_the_critic_alone():
     trainer = tree_learners.make_dsdt_trainer(tiny_dsdt())
     state = trainer.init(jax.random.key(0))
