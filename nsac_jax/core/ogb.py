@@ -58,20 +58,23 @@ def orthonormal_basis(outputs: jax.Array, mask: jax.Array, weight: jax.Array) ->
     outputs [n, K]; mask [K] bool; weight [n] (0 drops a sample) -> B [n, K], columns of unused
     or linearly dependent rules are 0. Only whether a weight is positive matters: the basis spans
     the 0/1 rule outputs on the kept samples, as ``||q_perp||^2 = |q| - ||B^T q||^2`` requires.
+    The vectors are built as the rows of ``B^T`` [K, n], samples contiguous: reading and writing
+    one column of a sample-major [n, K] array per step made this 3x slower (16 vmapped bases of
+    n = 1,024, K = 12: 3.0 against 0.9 ms), the search's largest part.
     """
-    q = outputs * (weight > 0).astype(outputs.dtype)[:, None]
+    q = (outputs * (weight > 0).astype(outputs.dtype)[:, None]).T  # [K, n]
 
-    def add_column(basis, k):
-        v = q[:, k]
+    def add_row(basis, k):
+        v = q[k]
         for _ in range(2):
-            v = v - basis @ (basis.T @ v)
+            v = v - (basis @ v) @ basis
         norm = jnp.sqrt(v @ v)
-        keep = mask[k] & (norm > span_tolerance(q.dtype) * jnp.maximum(jnp.sqrt(q[:, k] @ q[:, k]), 1.0))
-        column = jnp.where(keep, v / jnp.where(keep, norm, 1.0), 0.0)
-        return basis.at[:, k].set(column), None
+        keep = mask[k] & (norm > span_tolerance(q.dtype) * jnp.maximum(jnp.sqrt(q[k] @ q[k]), 1.0))
+        row = jnp.where(keep, v / jnp.where(keep, norm, 1.0), 0.0)
+        return basis.at[k].set(row), None
 
-    basis, _ = jax.lax.scan(add_column, jnp.zeros_like(q), jnp.arange(q.shape[1]))
-    return basis
+    basis, _ = jax.lax.scan(add_row, jnp.zeros_like(q), jnp.arange(q.shape[0]))
+    return basis.T
 
 
 def project_off(basis: jax.Array, v: jax.Array) -> jax.Array:
