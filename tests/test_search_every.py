@@ -43,7 +43,7 @@ def test_update_is_the_full_step_when_due_and_the_refit_alone_between(step_valid
     always = trainer(step_validation=step_validation, **bounds)
     refit_only = trainer(replacement=False, step_validation=step_validation, **bounds)
     assert every.growth_updates == 2
-    state = every.init(jax.random.key(4))
+    state = every.init(jax.random.key(0))   # due updates with replacements kept and refused (unbounded variant)
     step = jax.jit(always.update)
     for _ in range(8):   # full ensembles
         state, _ = step(state)
